@@ -31,7 +31,7 @@ def test_a_body_sunk_5_cm_penetrates_5_cm_at_its_lowest_points():
     _, pts = standing(0.05)
     depth = floor.penetration_depth(pts)
     assert depth.max() == pytest.approx(0.05, abs=0.002)  # the soles are 5 cm under
-    assert 0 < penetration_cm(pts, floor) < 5.0  # the mean over all proxy points is less
+    assert penetration_cm(pts, floor) == pytest.approx(5.0, abs=0.2)
 
 
 def test_contact_distance_of_feet_on_and_above_the_floor():

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenic_usd.motion.contacts import SMPL_FOOT_HEIGHTS
+
 FOOT_JOINTS = (7, 8, 10, 11)  # left heel (ankle), right heel, left toe (foot), right toe
-SOLE_HEIGHTS = np.array([0.070, 0.070, 0.0145, 0.0145])  # joint height above the sole at rest
+# joint heights above the sole: the values the dataset's contacts and terrain fitting use
+SOLE_HEIGHTS = np.asarray(SMPL_FOOT_HEIGHTS, dtype=np.float64)
 
 
 def soles(joints: np.ndarray) -> np.ndarray:
@@ -22,13 +25,17 @@ def soles(joints: np.ndarray) -> np.ndarray:
 
 
 def penetration_cm(body_points: np.ndarray, surface, max_depth: float = 0.5) -> float:
-    """Mean penetration depth of body-proxy surface points into the scene, in cm.
+    """Penetration of the body into the scene, in cm: per frame the depth of the deepest
+    body-proxy surface point, averaged over frames.
 
     ``body_points`` (T, P, 3). depth = ``surface.penetration_depth`` (distance below the nearest
-    upward surface above the point, 0 when above it); mean over all points and frames.
+    upward surface above the point, 0 when above it). The per-frame maximum rather than the
+    mean over all points is reported because the mean dilutes a foot sunk into a step with the
+    hundreds of points of a body that is clear of the scene: a body standing 5 cm too low
+    scores 5 cm here, not a fraction of a millimetre.
     """
     d = surface.penetration_depth(np.asarray(body_points, dtype=np.float64), max_depth=max_depth)
-    return float(np.mean(d) * 100.0)
+    return float(np.mean(d.max(axis=-1)) * 100.0)
 
 
 def contact_distance_cm(joints: np.ndarray, contacts: np.ndarray, surface, search_up: float = 0.3) -> float:

@@ -1,0 +1,302 @@
+"""The evaluation protocol: test windows and stages in, one table of metrics per method out.
+
+Test windows (SCENIC's Table 1). Each test window of the dataset is one case: its first 10
+frames are the seed, its terrain patch is the scene, the pelvis at its last frame (position on
+the ground, heading) is the goal, with the window's text. Every method rolls out
+autoregressively until it reaches the goal (within ``tolerance_m``, heading within 45 deg) or
+runs out of segments, exactly as ``scenic-usd generate`` does on a stage. Metrics are computed
+on the frames after the seed:
+
+* penetration, contact distance, foot skate, jerk (``scenic_usd.eval.metrics``), on the same
+  surface field that generation queried;
+* goal position and rotation offsets at the last frame;
+* recogniser features of the 40 frames ending at the last frame: FID against the ground-truth
+  features of *all* test windows, diversity, multimodality (over the repeats of one case) and
+  text-control accuracy (the recogniser's class against the window's class).
+
+Each method runs ``repeats`` times with different seeds; the table reports the mean over repeats
+and the half-width of its 95 % Student-t interval (multimodality, which needs all repeats at
+once, gets a bootstrap interval over cases). Ground truth is deterministic and runs once.
+
+Stages (converted real scenes, the samples): the stage's own goals, character start and
+surface; scene metrics and goal reaching only (no recogniser: a stage has no ground truth).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from scenic_usd.body.kinematics import forward_kinematics
+from scenic_usd.body.proxy import default_proxy
+from scenic_usd.body.rotations import rotation_6d_to_matrix
+from scenic_usd.errors import InputError
+from scenic_usd.eval import metrics as M
+from scenic_usd.eval.recogniser import ActionRecogniser, fixed_length, window_labels
+from scenic_usd.eval.stats import bootstrap_ci, diversity, fid, mean_ci, multimodality
+from scenic_usd.goal import Goal
+from scenic_usd.scene.surface import SurfaceField
+
+N_SEED = 10
+SEARCH_UP = 0.3  # ground lookups start this far above a foot
+
+# --------------------------------------------------------------------------- cases
+
+
+@dataclass
+class Case:
+    """One thing to generate: goals on a surface from a start (or a seed motion)."""
+
+    name: str
+    goals: list[Goal]
+    surface: SurfaceField
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_heading_deg: float = 0.0
+    seed_motion: dict | None = None
+    label: int = -1  # class of a test window; -1 for stages
+    max_segments: int = 40  # 1-second segments a rollout may use
+    truth: dict | None = None  # the test window itself: root_pos, local_rot, contacts
+
+
+def patch_surface(patch: np.ndarray, cell: float) -> SurfaceField:
+    """A dataset patch (H, W) centred on the origin as a one-layer surface field."""
+    h, w = patch.shape
+    origin = (-(w - 1) / 2 * cell, -(h - 1) / 2 * cell)  # centre of pixel (0, 0)
+    return SurfaceField(origin, cell, np.asarray(patch, np.float32)[..., None])
+
+
+def select_windows(labels: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` test windows stratified by class (proportional, at least a few of each), sorted."""
+    labels = np.asarray(labels)
+    if n >= len(labels):
+        return np.arange(len(labels))
+    rng = np.random.default_rng(seed)
+    classes, counts = np.unique(labels, return_counts=True)
+    want = np.maximum(np.round(counts / counts.sum() * n).astype(int), np.minimum(counts, 4))
+    while want.sum() > n:  # trim the largest classes back to n
+        want[np.argmax(want)] -= 1
+    picks = [rng.choice(np.flatnonzero(labels == c), k, replace=False) for c, k in zip(classes, want)]
+    return np.sort(np.concatenate(picks))
+
+
+def window_cases(data, indices: Sequence[int], tolerance_m: float = 0.15, max_segments: int = 3) -> list[Case]:
+    """Cases from test windows of a ``MotionWindows`` split (see the module docstring)."""
+    cell = float(data.patch_cell[0])
+    labels = window_labels(data.label_ids, len(data.classes))
+    cases = []
+    for i in indices:
+        root = data.root_pos[i].astype(np.float64)
+        rot = rotation_6d_to_matrix(torch.as_tensor(data.rot6d[i], dtype=torch.float32)).numpy()
+        surface = patch_surface(data.patch[i].astype(np.float32), cell)
+        end = root[-1]
+        ground = float(surface.height_below(np.array([[end[0], end[1], end[2]]]))[0])
+        heading = math.degrees(math.atan2(rot[-1, 0, 1, 0], rot[-1, 0, 0, 0]))
+        text = data.texts[int(data.text_ids[i, -1])]
+        goal = Goal((float(end[0]), float(end[1]), ground), heading, text, tolerance_m=tolerance_m, name=f"window {i}")
+        truth = {"root_pos": root.astype(np.float32), "local_rot": rot, "contacts": data.contacts[i]}
+        seed = {k: v[:N_SEED] for k, v in truth.items()}
+        cases.append(Case(f"window {i}", [goal], surface, seed_motion=seed, label=int(labels[i]),
+                          max_segments=max_segments, truth=truth))
+    return cases
+
+
+def stage_case(path: str | os.PathLike) -> Case:
+    """A case from a stage: its goals, character start and surface field (as ``generate`` reads them)."""
+    from scenic_usd.generate import check_scene
+    from scenic_usd.stage import goals as stage_goals
+    from scenic_usd.stage.character import read_character
+    from scenic_usd.stage.contract import CHARACTER, open_stage
+    from scenic_usd.stage.surface import surface_for_stage
+
+    stage = open_stage(path)
+    goals = stage_goals.read_goals(stage)
+    start = read_character(stage)
+    if start is None:
+        raise InputError(str(CHARACTER), f"{path}: the stage has no character (ScenicCharacterAPI)")
+    surface = surface_for_stage(stage)
+    check_scene(goals, start, surface)
+    return Case(Path(path).stem, goals, surface, start.position, start.heading_deg)
+
+
+# --------------------------------------------------------------------------- methods
+
+
+@dataclass
+class Method:
+    """A named way to produce motion for a case: ``run(case, seed) -> dict`` of world arrays
+    (root_pos (T, 3), local_rot (T, 22, 3, 3), contacts (T, 4), goal_index (T,), reached, n_seed)."""
+
+    name: str
+    run: Callable[[Case, int], dict]
+    deterministic: bool = False
+
+
+def _result_dict(res) -> dict:
+    return {"root_pos": res.root_pos, "local_rot": res.local_rot, "contacts": res.contacts,
+            "goal_index": res.goal_index, "reached": list(res.reached), "n_seed": res.n_seed}
+
+
+def ground_truth_method() -> Method:
+    def run(case: Case, seed: int) -> dict:
+        if case.truth is None:
+            raise InputError(case.name, "ground truth exists only for dataset windows")
+        t = case.truth
+        return {**t, "goal_index": np.zeros(len(t["root_pos"]), np.int64), "reached": [True], "n_seed": N_SEED}
+
+    return Method("ground truth", run, deterministic=True)
+
+
+def rollout_method(name: str, rollout, deterministic: bool = False) -> Method:
+    """A method from anything called like ``ScenicPipeline`` (the model, motion matching)."""
+
+    def run(case: Case, seed: int) -> dict:
+        res = rollout(case.goals, surface=case.surface, start=case.start, start_heading_deg=case.start_heading_deg,
+                      seed_motion=case.seed_motion, seed=seed, max_segments=case.max_segments)
+        return _result_dict(res)
+
+    return Method(name, run, deterministic)
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+def score_motion(motion: dict, case: Case) -> dict:
+    """Per-case metrics on the frames after the seed (see the module docstring)."""
+    k = int(motion["n_seed"])
+    root = np.asarray(motion["root_pos"], np.float32)
+    rot = np.asarray(motion["local_rot"], np.float32)
+    joints_t, grot = forward_kinematics(torch.as_tensor(root), torch.as_tensor(rot))
+    joints = joints_t.numpy().astype(np.float64)
+    gen = slice(k, None)
+    pts = default_proxy().pose_points(grot[gen], joints_t[gen]).numpy()
+    toes = M.soles(joints[gen])[:, 2:]
+    toe_ground = case.surface.height_below(toes + [0.0, 0.0, SEARCH_UP])
+    toe_ground = np.where(np.isfinite(toe_ground), toe_ground, toes[..., 2])
+    heading = np.arctan2(rot[:, 0, 1, 0], rot[:, 0, 0, 0])
+    out = {
+        "penetration_cm": M.penetration_cm(pts, case.surface),
+        "contact_cm": M.contact_distance_cm(joints[gen], np.asarray(motion["contacts"])[gen], case.surface),
+        "skate_cm": M.foot_skate_cm(joints[gen], toe_ground),
+        "jerk": M.jerk(joints[max(k - 3, 0):]),
+        "frames": int(len(root) - k),
+        "goals_reached": float(np.mean(motion["reached"])),
+    }
+    # goal offsets at arrival: the last frame spent on each goal
+    gi = np.asarray(motion["goal_index"])
+    pos, rad = [], []
+    for i, g in enumerate(case.goals):
+        on = np.flatnonzero(gi == i)
+        if len(on) == 0:
+            continue
+        end = on[-1] + 1
+        p, r = M.goal_offsets(root[:end], heading[:end], g.position[:2], math.radians(g.heading_deg))
+        pos.append(p)
+        rad.append(r)
+    out["goal_pos_cm"] = float(np.mean(pos)) if pos else float("nan")
+    out["goal_rot_rad"] = float(np.mean(rad)) if rad else float("nan")
+    out["joints40"] = fixed_length(joints).astype(np.float32)
+    return out
+
+
+PER_CASE = ("penetration_cm", "contact_cm", "skate_cm", "goal_pos_cm", "goal_rot_rad", "jerk", "goals_reached",
+            "frames")
+
+
+@dataclass
+class MethodResult:
+    name: str
+    repeats: list[dict] = field(default_factory=list)  # per repeat: metric -> value
+    summary: dict = field(default_factory=dict)  # metric -> (mean, ci)
+    per_case: dict = field(default_factory=dict)  # metric -> (repeats, cases) array
+
+
+def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3, seed: int = 0,
+             recogniser: ActionRecogniser | None = None, reference_features: np.ndarray | None = None,
+             progress: Callable[[str], None] | None = None) -> list[MethodResult]:
+    """Run every method on every case ``repeats`` times and summarise (see the module docstring)."""
+    results = []
+    for method in methods:
+        n_rep = 1 if method.deterministic else repeats
+        scores = [[None] * len(cases) for _ in range(n_rep)]
+        for r in range(n_rep):
+            for c, case in enumerate(cases):
+                scores[r][c] = score_motion(method.run(case, seed + 1000 * r + c), case)
+                if progress:
+                    progress(method.name)
+        results.append(summarise(method.name, scores, cases, recogniser, reference_features))
+    return results
+
+
+def summarise(name: str, scores: list[list[dict]], cases: Sequence[Case], recogniser=None,
+              reference_features=None) -> MethodResult:
+    res = MethodResult(name)
+    labels = np.array([c.label for c in cases])
+    feats = []
+    for rep in scores:
+        row = {m: float(np.nanmean([s[m] for s in rep])) if any(np.isfinite(s[m]) for s in rep) else float("nan")
+               for m in PER_CASE}
+        if recogniser is not None:
+            f, pred = recogniser.embed(np.stack([s["joints40"] for s in rep]))
+            feats.append(f)
+            if reference_features is not None:
+                row["fid"] = fid(f, reference_features)
+            row["diversity"] = diversity(f)
+            if (labels >= 0).all():
+                row["text_accuracy"] = float(np.mean(pred == labels))
+        res.repeats.append(row)
+    for m in res.repeats[0]:
+        res.summary[m] = mean_ci([row[m] for row in res.repeats])
+    res.per_case = {m: np.array([[s[m] for s in rep] for rep in scores], np.float64) for m in PER_CASE}
+    if len(feats) >= 2:
+        per_case_mm = [multimodality(np.stack([f[c] for f in feats])[None]) for c in range(len(cases))]
+        res.summary["multimodality"] = bootstrap_ci(np.array(per_case_mm))
+    return res
+
+
+# --------------------------------------------------------------------------- table
+
+COLUMNS = (  # key, heading, format, better
+    ("fid", "FID", "{:.2f}", "lower"),
+    ("diversity", "Diversity", "{:.2f}", "closer to GT"),
+    ("multimodality", "MModality", "{:.2f}", "higher"),
+    ("text_accuracy", "Text acc.", "{:.3f}", "higher"),
+    ("penetration_cm", "Penetr. cm", "{:.2f}", "lower"),
+    ("contact_cm", "Contact cm", "{:.2f}", "lower"),
+    ("skate_cm", "Skate cm", "{:.3f}", "lower"),
+    ("goal_pos_cm", "Goal pos cm", "{:.1f}", "lower"),
+    ("goal_rot_rad", "Goal rot rad", "{:.3f}", "lower"),
+    ("goals_reached", "Reached", "{:.2f}", "higher"),
+    ("jerk", "Jerk m/s3", "{:.0f}", "lower"),
+)
+
+
+def format_table(results: Sequence[MethodResult], markdown: bool = True, title: str = "") -> str:
+    """The results as a Markdown (or plain) table: mean ± 95 % CI half-width per cell."""
+    keys = [c for c in COLUMNS if any(c[0] in r.summary for r in results)]
+    head = ["Method"] + [h for _, h, _, _ in keys]
+    rows = []
+    for r in results:
+        cells = [r.name]
+        for key, _, fmt, _ in keys:
+            mean, ci = r.summary.get(key, (float("nan"), float("nan")))
+            if not math.isfinite(mean):
+                cells.append("-")
+            elif ci and math.isfinite(ci) and ci > 0:
+                cells.append(f"{fmt.format(mean)} ± {fmt.format(ci)}")
+            else:
+                cells.append(fmt.format(mean))
+        rows.append(cells)
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
+    line = lambda cells: "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    out = [title] if title else []
+    out.append(line(head))
+    out.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    out += [line(r) for r in rows]
+    text = "\n".join(out)
+    return text if markdown else text.replace("|", " ")
