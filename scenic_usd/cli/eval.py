@@ -55,7 +55,8 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
 @click.option("--model", default=None, help="Model folder for the 'scenic' method; default: the shipped model.")
 @click.option("--methods", default=DEFAULT_METHODS, show_default=True,
               help="Comma list: gt, scenic, motion-matching, NAME=MODEL_FOLDER (e.g. an ablation).")
-@click.option("--windows", type=int, default=100, show_default=True, help="Test windows (stratified by class).")
+@click.option("--windows", type=int, default=100, show_default=True,
+              help="Test windows (stratified by class); 0: only the --stage stages.")
 @click.option("--repeats", type=int, default=3, show_default=True, help="Runs per method with different seeds.")
 @click.option("--stage", "stages", multiple=True, help="Also evaluate on this stage's goals (repeatable).")
 @click.option("--sampler", type=click.Choice(["ddpm", "ddim"]), default="ddpm", show_default=True)
@@ -87,8 +88,10 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     from scenic_usd.train.dataset import MotionWindows
 
     torch.set_num_threads(int(os.environ.get("SCENIC_THREADS", "1")))  # see ``generate``
-    if windows < 1 or repeats < 1:
-        raise InputError("--windows/--repeats", "must be at least 1")
+    if windows < 0 or repeats < 1:
+        raise InputError("--windows/--repeats", "windows must be >= 0 and repeats >= 1")
+    if windows == 0 and not stages:
+        raise InputError("--windows", "0 windows and no --stage: nothing to evaluate")
     root = _dataset_root(data_dir)
     spec = parse_methods(methods, model)
     for _, kind, path in spec:
@@ -101,7 +104,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
                                                            f"dataset's {test.classes}")
     ref = dataset_split(test, len(test.classes))
     ref_feats, _ = rec.embed(ref["joints"])
-    picked = P.select_windows(ref["labels"], windows, seed)
+    picked = P.select_windows(ref["labels"], windows, seed) if windows else []
     cases = P.window_cases(test, picked, tolerance_m=tolerance)
     stage_cases = [P.stage_case(s) for s in stages]
 
@@ -122,20 +125,26 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     def n_runs(cases_, ms):
         return sum((1 if m.deterministic else repeats) * len(cases_) for m in ms)
 
-    stage_methods = [m for m in built if m.name != "ground truth"]
+    stage_methods = [m for m in built if not m.needs_truth]
     bar = tqdm(total=n_runs(cases, built) + n_runs(stage_cases, stage_methods), unit="run", desc="eval",
                dynamic_ncols=True)
     tick = lambda name: (bar.set_postfix(method=name, refresh=False), bar.update())  # noqa: E731
-    results = P.evaluate(built, cases, repeats, seed, rec, ref_feats, progress=tick)
-    stage_results = P.evaluate(stage_methods, stage_cases, repeats, seed, progress=tick) if stage_cases else []
+    results = P.evaluate(built, cases, repeats, seed, rec, ref_feats, progress=tick) if cases else []
+    stage_results = []
+    for case in stage_cases:  # one row per stage and method: goal reaching differs too much to pool
+        for r in P.evaluate(stage_methods, [case], repeats, seed, progress=tick):
+            r.name = f"{case.name}: {r.name}"
+            stage_results.append(r)
     bar.close()
 
     title = (f"Test split: {len(cases)} windows of {root}, {repeats} repeats, {sampler}"
              f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
              f"recogniser test accuracy {rec_metrics.get('test_accuracy', float('nan')):.3f}")
-    text = P.format_table(results, title=title)
+    tables = [P.format_table(results, title=title)] if results else []
     if stage_results:
-        text += "\n\n" + P.format_table(stage_results, title="Stages: " + ", ".join(str(s) for s in stages))
+        tables.append(P.format_table(stage_results, title=f"Stages: {', '.join(str(s) for s in stages)}; {repeats} "
+                                                           f"repeats, the stage's goals (scene metrics and goals reached)"))
+    text = "\n\n".join(tables)
     click.echo(text)
     if md_out:
         from scenic_usd.io.atomic import write_text_atomic

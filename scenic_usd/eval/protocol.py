@@ -134,7 +134,8 @@ class Method:
 
     name: str
     run: Callable[[Case, int], dict]
-    deterministic: bool = False
+    deterministic: bool = False  # runs once, whatever the repeats
+    needs_truth: bool = False  # only for dataset windows (ground truth)
 
 
 def _result_dict(res) -> dict:
@@ -149,7 +150,7 @@ def ground_truth_method() -> Method:
         t = case.truth
         return {**t, "goal_index": np.zeros(len(t["root_pos"]), np.int64), "reached": [True], "n_seed": N_SEED}
 
-    return Method("ground truth", run, deterministic=True)
+    return Method("ground truth", run, deterministic=True, needs_truth=True)
 
 
 def rollout_method(name: str, rollout, deterministic: bool = False) -> Method:
