@@ -40,7 +40,7 @@ def test_eval_prints_the_table_for_every_method_and_writes_json(setup, tmp_path)
     runner, cli, root, data = setup
     out = tmp_path / "eval.json"
     res = runner.invoke(cli, ["eval", "--data", str(data / "test"), "--methods", f"gt,tiny={root / 'run'},mm",
-                              "--windows", "3", "--repeats", "2", "--sampler", "ddim", "--steps", "2", "--no-guidance",
+                              "--windows", "3", "--repeats", "2", "--workers", "2", "--sampler", "ddim", "--steps", "2", "--no-guidance",
                               "--recogniser", str(root / "rec"), "--stage", "samples/flat.usda", "--json", str(out),
                               "--markdown", str(tmp_path / "eval.md")])
     assert res.exit_code == 0, res.output

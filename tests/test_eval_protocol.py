@@ -92,3 +92,10 @@ def test_window_cases_take_seed_goal_and_text_from_the_window(tmp_path):
     assert case.goals[0].text == test.texts[test.text_ids[3, -1]]
     s = P.score_motion(P.ground_truth_method().run(case, 0), case)
     assert s["goal_pos_cm"] == pytest.approx(0.0, abs=1e-3) and s["goal_rot_rad"] == pytest.approx(0.0, abs=1e-4)
+
+
+def test_parallel_workers_give_the_same_numbers():
+    cases = [standing_case(0.0), standing_case(0.03), standing_case(slide=0.01)]
+    one = P.evaluate([P.ground_truth_method()], cases, workers=1)[0]
+    two = P.evaluate([P.ground_truth_method()], cases, workers=2)[0]
+    assert one.summary == two.summary

@@ -65,10 +65,11 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
 @click.option("--tolerance", type=float, default=0.15, show_default=True, help="Goal radius (m) of test windows.")
 @click.option("--recogniser", default=None, help="Recogniser folder; default: the shipped one.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True, help="Processes scoring runs in parallel.")
 @click.option("--json", "json_out", default=None, help="Write every number (per repeat and summary) to this file.")
 @click.option("--markdown", "md_out", default=None, help="Write the tables as Markdown to this file.")
 def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps, guidance, tolerance, recogniser,
-             seed, json_out, md_out):
+             seed, workers, json_out, md_out):
     """Measure methods side by side with the paper's metrics; prints one table per test set.
 
     \b
@@ -88,8 +89,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     from scenic_usd.train.dataset import MotionWindows
 
     torch.set_num_threads(int(os.environ.get("SCENIC_THREADS", "1")))  # see ``generate``
-    if windows < 0 or repeats < 1:
-        raise InputError("--windows/--repeats", "windows must be >= 0 and repeats >= 1")
+    if windows < 0 or repeats < 1 or workers < 1:
+        raise InputError("--windows/--repeats", "windows must be >= 0, repeats and workers >= 1")
     if windows == 0 and not stages:
         raise InputError("--windows", "0 windows and no --stage: nothing to evaluate")
     root = _dataset_root(data_dir)
@@ -129,10 +130,10 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     bar = tqdm(total=n_runs(cases, built) + n_runs(stage_cases, stage_methods), unit="run", desc="eval",
                dynamic_ncols=True)
     tick = lambda name: (bar.set_postfix(method=name, refresh=False), bar.update())  # noqa: E731
-    results = P.evaluate(built, cases, repeats, seed, rec, ref_feats, progress=tick) if cases else []
+    results = P.evaluate(built, cases, repeats, seed, rec, ref_feats, progress=tick, workers=workers) if cases else []
     stage_results = []
     for case in stage_cases:  # one row per stage and method: goal reaching differs too much to pool
-        for r in P.evaluate(stage_methods, [case], repeats, seed, progress=tick):
+        for r in P.evaluate(stage_methods, [case], repeats, seed, progress=tick, workers=workers):
             r.name = f"{case.name}: {r.name}"
             stage_results.append(r)
     bar.close()

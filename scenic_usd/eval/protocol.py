@@ -219,19 +219,49 @@ class MethodResult:
 
 def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3, seed: int = 0,
              recogniser: ActionRecogniser | None = None, reference_features: np.ndarray | None = None,
-             progress: Callable[[str], None] | None = None) -> list[MethodResult]:
-    """Run every method on every case ``repeats`` times and summarise (see the module docstring)."""
-    results = []
-    for method in methods:
-        n_rep = 1 if method.deterministic else repeats
-        scores = [[None] * len(cases) for _ in range(n_rep)]
-        for r in range(n_rep):
-            for c, case in enumerate(cases):
-                scores[r][c] = score_motion(method.run(case, seed + 1000 * r + c), case)
+             progress: Callable[[str], None] | None = None, workers: int = 1) -> list[MethodResult]:
+    """Run every method on every case ``repeats`` times and summarise (see the module docstring).
+
+    ``workers`` > 1 scores the runs in that many forked processes (one torch thread each); the
+    seeds depend only on (repeat, case), so the numbers are the same for any ``workers``.
+    """
+    jobs = [(m, r, c) for m, method in enumerate(methods) for r in range(1 if method.deterministic else repeats)
+            for c in range(len(cases))]
+    scores: dict[tuple[int, int, int], dict] = {}
+    global _JOBS
+    _JOBS = (methods, cases, seed)
+    try:
+        if workers > 1 and len(jobs) > 1:
+            import multiprocessing as mp
+
+            # fork: the workers inherit the loaded models and the motion-matching database
+            with mp.get_context("fork").Pool(workers, initializer=torch.set_num_threads, initargs=(1,)) as pool:
+                for job, score in zip(jobs, pool.imap(_run_job, jobs)):
+                    scores[job] = score
+                    if progress:
+                        progress(methods[job[0]].name)
+        else:
+            for job in jobs:
+                scores[job] = _run_job(job)
                 if progress:
-                    progress(method.name)
-        results.append(summarise(method.name, scores, cases, recogniser, reference_features))
+                    progress(methods[job[0]].name)
+    finally:
+        _JOBS = None
+    results = []
+    for m, method in enumerate(methods):
+        n_rep = 1 if method.deterministic else repeats
+        per = [[scores[(m, r, c)] for c in range(len(cases))] for r in range(n_rep)]
+        results.append(summarise(method.name, per, cases, recogniser, reference_features))
     return results
+
+
+_JOBS = None  # (methods, cases, seed) while ``evaluate`` runs; read by forked workers
+
+
+def _run_job(job: tuple[int, int, int]) -> dict:
+    methods, cases, seed = _JOBS
+    m, r, c = job
+    return score_motion(methods[m].run(cases[c], seed + 1000 * r + c), cases[c])
 
 
 def summarise(name: str, scores: list[list[dict]], cases: Sequence[Case], recogniser=None,
