@@ -21,7 +21,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from pxr import Usd
@@ -33,6 +33,9 @@ from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage.character import CharacterStart, read_character
 from scenic_usd.stage.contract import CHARACTER, open_stage
 from scenic_usd.stage.surface import surface_for_stage
+
+if TYPE_CHECKING:  # torch loads only when a model does
+    from scenic_usd.model.pipeline import ScenicPipeline
 
 DEFAULT_MODEL = Path(scenic_usd.__file__).resolve().parent / "assets" / "scenic_default"
 MAX_GOAL_HOVER_M = 0.5  # a goal may float this far above the surface below it (an action's target)
@@ -54,6 +57,15 @@ class GenerateOptions:
     def denoising_steps(self) -> int:
         """Steps per segment: DDIM's (default 20) or all 100 of DDPM."""
         return (self.steps or 20) if self.sampler == "ddim" else 100
+
+    def check(self) -> None:
+        """Refuse option combinations no run can use, before any work starts."""
+        if self.sampler not in ("ddpm", "ddim"):
+            raise InputError("--sampler", f"expected ddpm or ddim, got {self.sampler!r}")
+        if self.sampler == "ddpm" and self.steps not in (None, 100):
+            raise InputError("--steps", "ddpm uses all 100 steps; pass --sampler ddim for fewer")
+        if self.samples < 1:
+            raise InputError("--samples", "must be at least 1")
 
 
 @dataclass
@@ -89,6 +101,33 @@ class GenerateResult:
                 for s in self.samples
             ],
         }
+
+
+@dataclass
+class LoadedModel:
+    """A model ready to sample, with what the written layers record about it.
+
+    ``generate`` loads one per call; a caller generating many stages with one model (the
+    batch workers) loads it once with :func:`load_generator` and passes it to every call.
+    """
+
+    pipeline: ScenicPipeline
+    model_id: str
+    model_hash: str
+
+
+def load_generator(model: str | os.PathLike | None = None, text_encoder: Callable | None = None) -> LoadedModel:
+    """The model folder ``model`` (default: the shipped model) as a :class:`LoadedModel`."""
+    from scenic_usd.model.bundle import load_model
+    from scenic_usd.model.pipeline import ScenicPipeline
+    from scenic_usd.model.text import TextEmbeddingCache
+
+    folder = Path(model) if model else DEFAULT_MODEL
+    if not (folder / "model.safetensors").exists():
+        raise InputError(folder, "no model here (expected model.safetensors and config.json)")
+    net, bundle = load_model(folder)
+    text = bundle.conditioner(TextEmbeddingCache(encoder=text_encoder)) if text_encoder else None
+    return LoadedModel(ScenicPipeline(net, bundle, text), model_id=folder.name, model_hash=model_hash(folder))
 
 
 def model_hash(folder: Path) -> str:
@@ -127,6 +166,7 @@ def generate(
     write: bool = True,
     progress: Callable | None = None,
     text_encoder: Callable | None = None,
+    loaded: LoadedModel | None = None,
 ) -> GenerateResult:
     """Generate ``options.samples`` motions for the stage's character over its goals.
 
@@ -134,15 +174,13 @@ def generate(
     and composed: into the stage's own root layer, or (``output``) into a new shot layer that
     sublayers the stage and leaves it untouched. ``progress(sample_index, event)`` receives
     the pipeline's progress events; ``text_encoder`` replaces all-MiniLM-L6-v2 for prompts the
-    model has not seen (a callable ``list[str] -> (n, 384)``).
+    model has not seen (a callable ``list[str] -> (n, 384)``). ``loaded`` is the model of
+    ``options.model`` loaded beforehand (:func:`load_generator`); it then replaces both.
     """
-    from scenic_usd.model.bundle import load_model
-    from scenic_usd.model.pipeline import RolloutConfig, ScenicPipeline
-    from scenic_usd.model.text import TextEmbeddingCache
+    from scenic_usd.model.pipeline import RolloutConfig
 
     options = options or GenerateOptions()
-    if options.samples < 1:
-        raise InputError("--samples", "must be at least 1")
+    options.check()
     stage = stage_or_path if isinstance(stage_or_path, Usd.Stage) else open_stage(stage_or_path)
     stage_path = Path(stage.GetRootLayer().realPath) if stage.GetRootLayer().realPath else None
     if write and stage_path is None:
@@ -154,13 +192,8 @@ def generate(
     surface = surface_for_stage(stage)
     check_scene(goals, start, surface)
 
-    folder = Path(options.model) if options.model else DEFAULT_MODEL
-    if not (folder / "model.safetensors").exists():
-        raise InputError(folder, "no model here (expected model.safetensors and config.json)")
-    model, bundle = load_model(folder)
-    text = bundle.conditioner(TextEmbeddingCache(encoder=text_encoder)) if text_encoder else None
-    pipe = ScenicPipeline(model, bundle, text)
-    mhash = model_hash(folder)
+    loaded = loaded or load_generator(options.model, text_encoder)
+    pipe = loaded.pipeline
     base_seed = start.seed if options.seed is None else options.seed
     rollout = RolloutConfig(
         sampler=options.sampler,
@@ -180,7 +213,7 @@ def generate(
                    progress=(lambda ev, k=k: progress(k, ev)) if progress else None)
         samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
                               res.goal_index, list(res.reached)))
-    result = GenerateResult(samples, goals, start, model_id=folder.name, model_hash=mhash)
+    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash)
     if write:
         _write(result, stage_path, Path(output) if output else None, options)
     return result

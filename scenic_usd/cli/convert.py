@@ -1,90 +1,14 @@
-"""``scenic-usd convert``: a scene source into a stage that follows the contract."""
+"""``scenic-usd convert``: a scene source into a stage that follows the contract (the work is
+``scenic_usd.convert.convert``, shared with ``scenic-usd batch convert``)."""
 
 from __future__ import annotations
-
-import json
-from pathlib import Path
 
 import click
 
 from scenic_usd import converters
-from scenic_usd.errors import InputError
-from scenic_usd.goal import Goal, parse_goal_option
-from scenic_usd.stage.character import CharacterStart
-from scenic_usd.stage.contract import USD_SUFFIXES
-from scenic_usd.stage.scene_writer import DEFAULT_CELL_M, WriteOptions, write_scene_stage
-
-
-def read_goals_file(path: str) -> list[Goal]:
-    """``goals.json``: a list of goals, or {"goals": [...]}; each {position, heading_deg, text, ...}."""
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(p, "no such file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(p, f"not valid JSON ({exc})") from None
-    items = data.get("goals") if isinstance(data, dict) else data
-    if not isinstance(items, list):
-        raise InputError(p, "expected a list of goals or {\"goals\": [...]}")
-    for i, g in enumerate(items):
-        if not isinstance(g, dict):
-            raise InputError(p, f"goal {i} is not an object")
-    return [Goal.from_dict(g, where=f"{p}: goal {i}") for i, g in enumerate(items)]
-
-
-def parse_start(text: str) -> CharacterStart:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != 4:
-        raise InputError("--start", f"expected X,Y,Z,HEADING_DEG, got {text!r}")
-    return CharacterStart(position=tuple(values[:3]), heading_deg=values[3])
-
-
-def _converter_options(cls, pairs: tuple[str, ...]):
-    """``--option key=value`` pairs into the converter's Config dataclass, typed by its fields."""
-    import dataclasses
-    import types
-    import typing
-
-    hints = typing.get_type_hints(cls.Config)
-    names = [f.name for f in dataclasses.fields(cls.Config)]
-    values = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or key not in names:
-            raise InputError("--option", f"{pair!r}: {cls.name} options are {', '.join(names) or 'none'}")
-        hint = hints[key]
-        is_union = isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
-        kinds = list(typing.get_args(hint)) if is_union else [hint]
-        values[key] = _coerce(raw, kinds, pair)
-    return cls.Config(**values)
-
-
-def _coerce(raw: str, kinds: list, pair: str):
-    import typing
-
-    if type(None) in kinds and raw.lower() in ("none", ""):
-        return None
-    kinds = [k for k in kinds if k is not type(None)]
-    for kind in kinds:
-        if kind is bool:
-            if raw.lower() in ("1", "true", "yes", "0", "false", "no"):
-                return raw.lower() in ("1", "true", "yes")
-            continue
-        if kind in (int, float, str):
-            try:
-                return kind(raw)
-            except ValueError:
-                continue
-        if kind is tuple or typing.get_origin(kind) is tuple:
-            try:
-                return tuple(float(v) for v in raw.split(","))
-            except ValueError:
-                continue
-    raise InputError("--option", f"{pair!r}: expected {' or '.join(getattr(k, '__name__', str(k)) for k in kinds)}")
+from scenic_usd.convert import collect_goals, parse_start
+from scenic_usd.convert import convert as convert_source
+from scenic_usd.stage.scene_writer import DEFAULT_CELL_M
 
 
 @click.command("convert")
@@ -113,57 +37,14 @@ def convert(source, output, fmt, goals_file, goal_specs, start, cell, options, f
       scenic-usd convert room_0/ -o room.usda --goal 1,2,0,90,"walk to the sofa"
       scenic-usd convert hmap.txt -o hills.usdc --option hscale=0.1
     """
-    src = Path(source)
-    out = Path(output)
-    if out.suffix.lower() not in USD_SUFFIXES:
-        raise InputError(out, f"output must end in one of {', '.join(USD_SUFFIXES)}")
-    if not (0.005 <= cell <= 1.0):
-        raise InputError("--cell", "must be between 0.005 and 1 metre")
-    cls = converters.get(fmt) if fmt else converters.detect(src)
-    if not src.exists():
-        raise InputError(src, "no such file or folder")
-    goal_list = read_goals_file(goals_file) if goals_file else []
-    goal_list += [parse_goal_option(g) for g in goal_specs]
-    start_pos = parse_start(start) if start else None
-    config = _converter_options(cls, options)
-    if trust_pickle:
-        if not hasattr(config, "trust_pickle"):
-            raise InputError("--trust-pickle", f"the {cls.name} format reads no pickles")
-        config.trust_pickle = True
-    converter = cls(config)
-    key = converter.cache_key(src)
-    key = _options_key(key, goal_list, start_pos, cell)
-    if not force and _up_to_date(out, key):
-        click.echo(f"{out}: up to date ({cls.name}, {key[:12]})")
-        return
-    click.echo(f"reading {src} as {cls.name} ...", err=True)
-    data = converter.read(src)
-    data.goals.extend(goal_list)
-    write_scene_stage(data, out, WriteOptions(cell_m=cell, start=start_pos, content_hash=key))
-    click.echo(f"wrote {out}")
-
-
-def _options_key(key: str, goal_list, start, cell) -> str:
-    import hashlib
-
-    extra = json.dumps([[g.to_dict() for g in goal_list], start.to_dict() if start else None, cell], sort_keys=True)
-    return hashlib.sha256((key + extra).encode()).hexdigest()
-
-
-def _up_to_date(out: Path, key: str) -> bool:
-    if not out.exists():
-        return False
-    from pxr import Sdf
-
-    from scenic_usd.stage.contract import SCENE
-    from scenic_usd.stage.scene import A_HASH
-
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(str(out))
-    except Exception:
-        return False
-    spec = layer.GetAttributeAtPath(SCENE.AppendProperty(A_HASH)) if layer else None
-    return bool(spec) and spec.default == key
+    result = convert_source(
+        source, output, fmt=fmt, goals=collect_goals(goals_file, goal_specs),
+        start=parse_start(start) if start else None, cell=cell, options=options, trust_pickle=trust_pickle,
+        force=force, log=lambda line: click.echo(line, err=True))
+    if result.skipped:
+        click.echo(f"{result.output}: up to date ({result.format}, {result.key[:12]})")
+    else:
+        click.echo(f"wrote {result.output}")
 
 
 def _list_formats(ctx):

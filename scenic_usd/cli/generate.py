@@ -42,13 +42,10 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
     # were measured 100x slower than one thread (SCENIC_THREADS overrides).
     torch.set_num_threads(int(os.environ.get("SCENIC_THREADS", "1")))
 
-    if sampler == "ddpm" and steps not in (None, 100):
-        from scenic_usd.errors import InputError
-
-        raise InputError("--steps", "ddpm uses all 100 steps; pass --sampler ddim for fewer")
     options = GenerateOptions(samples=samples, seed=seed, sampler=sampler, steps=steps, guidance=guidance,
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
                               body_model=body_model)
+    options.check()
     n_steps = options.denoising_steps
     # The bar counts denoising steps; its total assumes every sample runs all segments, so
     # the ETA is an upper bound that shrinks as goals are reached early.

@@ -25,6 +25,7 @@ def cli():
 
 def _register_commands() -> None:
     from scenic_usd.cli import convert, dataset, generate, goals, preview, stage, train
+    from scenic_usd.cli import batch
 
     cli.add_command(stage.inspect_cmd)
     cli.add_command(stage.validate_cmd)
@@ -34,6 +35,7 @@ def _register_commands() -> None:
     cli.add_command(train.train_cmd)
     cli.add_command(generate.generate_cmd)
     cli.add_command(preview.preview)
+    cli.add_command(batch.batch)
 
 
 _register_commands()

@@ -161,16 +161,21 @@ def root_path(x: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def perturb_path(
-    pos: torch.Tensor, heading: torch.Tensor, sigma: torch.Tensor, sigma_heading: torch.Tensor, n_seed: int, generator=None
+    pos: torch.Tensor, heading: torch.Tensor, sigma: torch.Tensor, sigma_heading: torch.Tensor, n_seed: int,
+    noise: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Training-time noise on the future part of a root path (sigma: (B,) metres, radians).
 
     The noise is one Gaussian offset per frame (x, y, z and heading), low-pass filtered by a
     5-frame box (and rescaled to unit variance) so it looks like an imperfect trajectory rather
-    than jitter. Seed frames are left clean.
+    than jitter. Seed frames are left clean. ``noise``: the (B, N + 4, 4) standard normal
+    draws, when the caller draws them (training draws them for the global batch); default
+    drawn here.
     """
     b, n, _ = pos.shape
-    noise = torch.randn(b, n + 4, 4, generator=generator, device=pos.device, dtype=pos.dtype)
+    if noise is None:
+        noise = torch.randn(b, n + 4, 4)
+    noise = noise.to(device=pos.device, dtype=pos.dtype)
     noise = noise.unfold(1, 5, 1).mean(-1) * math.sqrt(5.0)  # (B, N, 4), unit variance again
     mask = torch.zeros(1, n, 1, dtype=pos.dtype, device=pos.device)
     mask[:, n_seed:] = 1.0

@@ -15,12 +15,19 @@ guidance); scene tokens along the ground-truth root path perturbed by smooth noi
 Optimiser AdamW (lr 3e-4, weight decay 0.01, grad-norm clip 1), linear warm-up then cosine
 decay to 5%; EMA of the weights (decay 0.999 with the usual (1 + s) / (10 + s) warm-up), which
 is what checkpoints ship and sampling uses. Fixed seed; data order from
-``DistributedSampler(seed, epoch)``, so resuming replays the same batches.
+``DistributedSampler(seed, epoch)`` and the step's draws (t, noise, text dropout, path noise)
+from a generator seeded by (seed, step), so resuming replays the same batches.
 
 Distributed: launched with ``torchrun`` (env RANK / WORLD_SIZE / LOCAL_RANK), every process
 trains on its ``DistributedSampler`` share with ``batch_size`` windows per process under
-``DistributedDataParallel`` (gloo on CPU, NCCL on CUDA); rank 0 alone writes logs,
-checkpoints and the exported model.
+``DistributedDataParallel`` (gloo on CPU, NCCL on CUDA), so the global batch is
+``batch_size x world size``; rank 0 alone writes logs (the loss averaged over all ranks),
+checkpoints and the exported model. P processes with batch B train like one with batch P x B:
+the sampler gives rank r the windows at positions r, r + P, ... of the one-process batch, and
+the step's draws are made for the whole global batch and sliced the same way
+(``GlobalBatchRandom``). Only the transformer's dropout masks are drawn per process (from
+the torch RNG seeded by seed and rank), so runs match to float rounding with ``dropout=0``
+and in distribution otherwise (``tests/test_train_distributed.py``).
 
 Run folder::
 
@@ -130,23 +137,63 @@ def canonical_batch(batch: dict, mcfg: DenoiserConfig) -> dict:
     }
 
 
+class GlobalBatchRandom:
+    """Random draws for one process's rows of a global batch, made the same in any world size.
+
+    Every process draws the numbers of the whole global batch (``world`` x its own rows) from
+    the same generator and keeps rows ``rank, rank + world, ...``: the rows that
+    ``DistributedSampler`` gives it (rank r holds positions r, r + world, ... of the global
+    batch's windows). So each window gets the same diffusion step, noise, text dropout and path
+    noise whether it is trained in one process with batch B x world or in ``world`` processes
+    with batch B. Draws are on the CPU, then moved.
+    """
+
+    def __init__(self, generator: torch.Generator | None = None, rank: int = 0, world: int = 1):
+        self.generator, self.rank, self.world = generator, rank, world
+
+    def _mine(self, x: torch.Tensor, device) -> torch.Tensor:
+        return (x[self.rank::self.world] if self.world > 1 else x).to(device)
+
+    def randn(self, b: int, *shape: int, device="cpu") -> torch.Tensor:
+        return self._mine(torch.randn(b * self.world, *shape, generator=self.generator), device)
+
+    def rand(self, b: int, device="cpu") -> torch.Tensor:
+        return self._mine(torch.rand(b * self.world, generator=self.generator), device)
+
+    def randint(self, high: int, b: int, device="cpu") -> torch.Tensor:
+        return self._mine(torch.randint(0, high, (b * self.world,), generator=self.generator), device)
+
+
+def step_generator(seed: int, step: int) -> torch.Generator:
+    """The generator of one training step's draws: a function of (seed, step) alone, so a resumed
+    run and every rank of a distributed one draw the same numbers for the step."""
+    state = int(np.random.SeedSequence([seed, step]).generate_state(1, np.uint64)[0] >> 1)
+    return torch.Generator().manual_seed(state)
+
+
 def window_loss(model, batch: dict, mcfg: DenoiserConfig, tcfg: TrainConfig, normalizer: Normalizer,
-                schedule: NoiseSchedule, text_table: torch.Tensor, generator=None, t=None, train=True) -> dict:
-    """The training objective on one batch (see the module docstring). Returns loss terms."""
+                schedule: NoiseSchedule, text_table: torch.Tensor, generator=None, t=None, train=True,
+                shard: tuple[int, int] = (0, 1)) -> dict:
+    """The training objective on one batch (see the module docstring). Returns loss terms.
+
+    ``shard`` (rank, world): this batch is rank's rows of a global batch of world x B windows;
+    the random draws are the global batch's (see :class:`GlobalBatchRandom`).
+    """
     k = mcfg.n_seed
     dev = batch["root_pos"].device
+    rng = GlobalBatchRandom(generator, *shard)
     with torch.no_grad():
         cb = canonical_batch(batch, mcfg)
         x0_raw = cb["x0"]
         x0 = normalizer.normalize(x0_raw)
         b = x0.shape[0]
         if t is None:
-            t = torch.randint(0, schedule.num_steps, (b,), generator=generator, device="cpu").to(dev)
-        noise = torch.randn(x0.shape, generator=generator, device="cpu").to(dev)
+            t = rng.randint(schedule.num_steps, b, dev)
+        noise = rng.randn(b, *x0.shape[1:], device=dev)
         x_t = schedule.q_sample(x0, t, noise)
         ids = batch["text_ids"]
         text, _ = blend_text_sequence(text_table[ids], ids, tcfg.blend_frames)
-        drop = (torch.rand(b, generator=generator, device="cpu") < tcfg.text_dropout).to(dev) if train else None
+        drop = (rng.rand(b, dev) < tcfg.text_dropout) if train else None
         scene = None
         if mcfg.scene_embedding:
             rot_c, pos_c, _ = unpack_features(x0_raw)
@@ -154,7 +201,7 @@ def window_loss(model, batch: dict, mcfg: DenoiserConfig, tcfg: TrainConfig, nor
             if train:
                 lvl = schedule.noise_level(t.cpu()).to(dev)
                 pos_c, heading = perturb_path(pos_c, heading, tcfg.scene_noise_m * lvl, tcfg.scene_noise_rad * lvl, k,
-                                              generator=generator)
+                                              noise=rng.randn(b, pos_c.shape[1] + 4, 4))
             scene = scene_features(pos_c, heading, cb["frame"], cb["patch"])
         rot_gt, pos_gt, _ = unpack_features(x0_raw)
         joints_gt, _ = forward_kinematics(pos_gt[:, k:], rotation_6d_to_matrix(rot_gt[:, k:]))
@@ -403,7 +450,8 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
             lr = _lr_at(step, tcfg)
             for gr in opt.param_groups:
                 gr["lr"] = lr
-            terms = window_loss(net, batch, mcfg, tcfg, normalizer, schedule, text_train)
+            terms = window_loss(net, batch, mcfg, tcfg, normalizer, schedule, text_train,
+                                generator=step_generator(tcfg.seed, step), shard=(rank, world))
             opt.zero_grad(set_to_none=True)
             terms["loss"].backward()
             gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
@@ -416,9 +464,13 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
                         ema[name].mul_(d).add_(v.detach(), alpha=1 - d)
                     else:
                         ema[name].copy_(v)
-            lv = float(terms["loss"].detach())
+            logged = torch.stack([terms["loss"].detach(), terms["x0"].detach(), terms["fk"].detach()])
+            if world > 1:  # the global batch's loss: the ranks' means over equal shares, averaged
+                dist.all_reduce(logged)
+                logged /= world
+            lv, lx0, lfk = logged.tolist()
             loss_avg = lv if loss_avg is None else 0.98 * loss_avg + 0.02 * lv
-            last = {"loss": lv, "x0": float(terms["x0"].detach()), "fk": float(terms["fk"].detach()), "grad_norm": float(gnorm)}
+            last = {"loss": lv, "x0": lx0, "fk": lfk, "grad_norm": float(gnorm)}
             elapsed = time.perf_counter() - t0
             wps = (step - start_step) * bsz * world / max(elapsed, 1e-9)
             bar.update(1)
