@@ -24,7 +24,7 @@ def cli():
 
 
 def _register_commands() -> None:
-    from scenic_usd.cli import convert, dataset, generate, goals, preview, stage, train
+    from scenic_usd.cli import convert, dataset, eval as eval_cli, generate, goals, preview, stage, train
     from scenic_usd.cli import batch
 
     cli.add_command(stage.inspect_cmd)
@@ -35,6 +35,8 @@ def _register_commands() -> None:
     cli.add_command(train.train_cmd)
     cli.add_command(generate.generate_cmd)
     cli.add_command(preview.preview)
+    cli.add_command(eval_cli.eval_cmd)
+    cli.add_command(eval_cli.train_recogniser_cmd)
     cli.add_command(batch.batch)
 
 
