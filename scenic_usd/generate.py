@@ -36,6 +36,7 @@ from scenic_usd.stage.surface import surface_for_stage
 
 if TYPE_CHECKING:  # torch loads only when a model does
     from scenic_usd.model.pipeline import ScenicPipeline
+    from scenic_usd.scene.surface import SurfaceField
 
 DEFAULT_MODEL = Path(scenic_usd.__file__).resolve().parent / "assets" / "scenic_default"
 MAX_GOAL_HOVER_M = 0.5  # a goal may float this far above the surface below it (an action's target)
@@ -159,6 +160,18 @@ def check_scene(goals: list[Goal], start: CharacterStart, surface) -> None:
         raise InputError(where, f"character start ({x:.2f}, {y:.2f}, {z:.2f}) is off the walkable surface")
 
 
+def read_scene(stage: Usd.Stage) -> tuple[list[Goal], CharacterStart, "SurfaceField"]:
+    """What generation reads from a stage: its goals, the character start and the walkable
+    surface, checked with :func:`check_scene` (``eval`` reads stages the same way)."""
+    goals = stage_goals.read_goals(stage)
+    start = read_character(stage)
+    if start is None:
+        raise InputError(str(CHARACTER), "the stage has no character (ScenicCharacterAPI)")
+    surface = surface_for_stage(stage)
+    check_scene(goals, start, surface)
+    return goals, start, surface
+
+
 def generate(
     stage_or_path: Usd.Stage | str | os.PathLike,
     options: GenerateOptions | None = None,
@@ -185,12 +198,7 @@ def generate(
     stage_path = Path(stage.GetRootLayer().realPath) if stage.GetRootLayer().realPath else None
     if write and stage_path is None:
         raise InputError("stage", "an in-memory stage cannot be written; pass write=False or save it first")
-    goals = stage_goals.read_goals(stage)
-    start = read_character(stage)
-    if start is None:
-        raise InputError(str(CHARACTER), "the stage has no character (ScenicCharacterAPI)")
-    surface = surface_for_stage(stage)
-    check_scene(goals, start, surface)
+    goals, start, surface = read_scene(stage)
 
     loaded = loaded or load_generator(options.model, text_encoder)
     pipe = loaded.pipeline

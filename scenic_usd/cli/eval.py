@@ -107,7 +107,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     ref_feats, _ = rec.embed(ref["joints"])
     picked = P.select_windows(ref["labels"], windows, seed) if windows else []
     cases = P.window_cases(test, picked, tolerance_m=tolerance)
-    stage_cases = [P.stage_case(s) for s in stages]
+    stage_cases = [_stage_case(s) for s in stages]
 
     rollout = RolloutConfig(sampler=sampler, steps=steps, guidance=GuidanceConfig(enabled=guidance))
     built, text_embed = [], None
@@ -160,6 +160,14 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
                "test": [_result_json(r) for r in results], "stages": [_result_json(r) for r in stage_results],
                "stage_files": list(stages)}
         write_text_atomic(json_out, json.dumps(doc, indent=2, default=float) + "\n")
+
+
+def _stage_case(path: str):
+    from scenic_usd.eval.protocol import stage_case
+    from scenic_usd.generate import read_scene
+    from scenic_usd.stage.contract import open_stage
+
+    return stage_case(Path(path).stem, *read_scene(open_stage(path)))
 
 
 def _result_json(r) -> dict:

@@ -25,9 +25,7 @@ surface; scene metrics and goal reaching only (no recogniser: a stage has no gro
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -106,22 +104,9 @@ def window_cases(data, indices: Sequence[int], tolerance_m: float = 0.15, max_se
     return cases
 
 
-def stage_case(path: str | os.PathLike) -> Case:
-    """A case from a stage: its goals, character start and surface field (as ``generate`` reads them)."""
-    from scenic_usd.generate import check_scene
-    from scenic_usd.stage import goals as stage_goals
-    from scenic_usd.stage.character import read_character
-    from scenic_usd.stage.contract import CHARACTER, open_stage
-    from scenic_usd.stage.surface import surface_for_stage
-
-    stage = open_stage(path)
-    goals = stage_goals.read_goals(stage)
-    start = read_character(stage)
-    if start is None:
-        raise InputError(str(CHARACTER), f"{path}: the stage has no character (ScenicCharacterAPI)")
-    surface = surface_for_stage(stage)
-    check_scene(goals, start, surface)
-    return Case(Path(path).stem, goals, surface, start.position, start.heading_deg)
+def stage_case(name: str, goals: list[Goal], start, surface: SurfaceField) -> Case:
+    """A case from what ``scenic_usd.generate.read_scene`` reads off a stage."""
+    return Case(name, list(goals), surface, tuple(start.position), float(start.heading_deg))
 
 
 # --------------------------------------------------------------------------- methods
