@@ -13,6 +13,12 @@ def test_fid_is_zero_for_one_set_and_the_squared_shift_for_shifted_copies():
     assert fid(x, x + shift) == pytest.approx(25.0, rel=1e-6)  # same covariance: only ||mu||^2
 
 
+def test_fid_with_fewer_samples_than_dimensions_is_finite_and_quiet(recwarn):
+    x = np.random.default_rng(2).normal(size=(5, 16))
+    assert np.isfinite(fid(x, x + 1.0)) and fid(x, x + 1.0) == pytest.approx(16.0, rel=1e-3)
+    assert not [w for w in recwarn if "singular" in str(w.message).lower()]
+
+
 def test_fid_of_scaled_gaussians_matches_the_closed_form():
     x = np.random.default_rng(1).normal(size=(4000, 3))
     # N(0, I) against N(0, 4 I): tr(I + 4I - 2*2I) = 3 (estimated from samples)

@@ -9,6 +9,7 @@ distance between pairs of motions generated for the *same* condition.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy import linalg
@@ -20,10 +21,18 @@ def fid(a: np.ndarray, b: np.ndarray) -> float:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     mu = a.mean(0) - b.mean(0)
     sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    covmean = linalg.sqrtm(sa @ sb)
-    if not np.isfinite(covmean).all():  # singular product: regularise, as pytorch-fid does
-        eps = np.eye(len(sa)) * 1e-6
-        covmean = linalg.sqrtm((sa + eps) @ (sb + eps))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", linalg.LinAlgWarning)
+        try:
+            covmean = linalg.sqrtm(sa @ sb)
+        except linalg.LinAlgWarning:
+            covmean = None
+    if covmean is None or not np.isfinite(covmean).all():
+        # singular product (fewer samples than dimensions): regularise, as pytorch-fid does
+        eps = np.eye(len(sa)) * 1e-6 * max(np.trace(sa), np.trace(sb), 1e-12) / len(sa)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", linalg.LinAlgWarning)
+            covmean = linalg.sqrtm((sa + eps) @ (sb + eps))
     covmean = np.real(covmean)
     return float(mu @ mu + np.trace(sa) + np.trace(sb) - 2.0 * np.trace(covmean))
 
