@@ -30,6 +30,17 @@ def test_input_is_invariant_to_where_the_window_is_in_the_world(data):
     assert torch.allclose(canonical_joints(j), canonical_joints(moved), atol=1e-4)
 
 
+def test_the_first_frame_faces_plus_x_with_the_left_hip_on_plus_y():
+    from scenic_usd.body.proxy import default_proxy
+
+    rest = default_proxy().joints_rest
+    a = 2.0  # the body turned 2 rad and moved
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    x = canonical_joints(np.tile(rest @ rz.T + [1.0, 2.0, 0.0], (1, 3, 1, 1)))[0, 0].numpy()
+    assert x[1, 1] > 0.05 and x[2, 1] < -0.05  # left hip +Y, right hip -Y
+    assert x[10, 0] > 0.03 and x[11, 0] > 0.03  # toes point forward (+X)
+
+
 def test_adjacency_is_symmetric_normalised_with_self_loops():
     a = skeleton_adjacency()
     assert torch.allclose(a, a.T)

@@ -45,7 +45,7 @@ def canonical_joints(joints: np.ndarray | torch.Tensor) -> torch.Tensor:
     (facing +X) and their velocities (m/frame, zero at frame 0)."""
     j = torch.as_tensor(np.asarray(joints), dtype=torch.float32)
     root0 = j[:, :1, :1, :]  # (B, 1, 1, 3)
-    across = j[:, 0, 2] - j[:, 0, 1]  # left hip - right hip: +Y of a body facing +X
+    across = j[:, 0, 1] - j[:, 0, 2]  # left hip - right hip: +Y of a body facing +X
     heading = torch.atan2(-across[:, 0], across[:, 1])
     c, s = torch.cos(-heading), torch.sin(-heading)
     rel = j - root0
