@@ -61,3 +61,20 @@ def test_disabled_guidance_is_identity():
     out = guide_x0(x0, lambda x: None, None, None, GuidanceConfig(enabled=False))
     assert out is x0
     assert math.isclose(GuidanceConfig().physics_weight, 3.0) and math.isclose(GuidanceConfig().smooth_weight, 50.0)
+
+
+def test_temporal_smooth_keeps_lines_and_fixed_frames_and_removes_jitter():
+    from scenic_usd.diffusion.guidance import temporal_smooth
+
+    t = torch.arange(40, dtype=torch.float32)
+    line = torch.stack([2.0 * t + 1.0, -t], -1)[None]  # (1, 40, 2): straight lines pass unchanged
+    torch.testing.assert_close(temporal_smooth(line, 10, 3.0), line, atol=1e-4, rtol=0)
+    g = torch.Generator().manual_seed(0)
+    noisy = line + torch.randn(line.shape, generator=g)
+    out = temporal_smooth(noisy, 10, 3.0, dims=1)
+    torch.testing.assert_close(out[:, :10], noisy[:, :10])  # seed frames held
+    torch.testing.assert_close(out[..., 1], noisy[..., 1])  # channels past dims untouched
+    err_in = (noisy[0, 10:, 0] - line[0, 10:, 0]).pow(2).mean()
+    err_out = (out[0, 10:, 0] - line[0, 10:, 0]).pow(2).mean()
+    assert err_out < 0.5 * err_in
+    assert temporal_smooth(noisy, 10, 0.0) is noisy

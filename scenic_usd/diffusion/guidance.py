@@ -17,6 +17,14 @@ with positions in metres and one frame as the time unit:
 * smoothness: mean squared joint acceleration (second differences over frames, including the
   last seed frames so the junction is smooth).
 
+Around the Adam steps, a Whittaker-Henderson smoother (``temporal_smooth``: the minimiser of
+||x - x0||^2 + lambda ||second differences of x||^2 over the future frames, solved exactly) runs
+on the pose channels (joint rotations and root position; the pipeline says which), before and
+after: before, because the network's x0 carries frame-to-frame noise that 40 Adam steps cannot
+remove (its joint jerk was 6x the ground truth's after guidance alone); after, because Adam's
+fixed-size steps leave noise of their own. lambda = 3 (``smooth_lambda``) brought the jerk on
+12 test windows from 1557 to 105 m/s^3 and the contact distance from 3.7 to 2.0 cm.
+
 The surface is any differentiable ``height_fn(xy (B, ..., 2)) -> (B, ...)``: the pipeline passes
 ``HeightPatch.sample`` (bilinear ``grid_sample`` over a raster of the ``SurfaceField``), since the
 field itself is numpy. ``decode_fn(x0) -> (joints (B, N, 22, 3), points (B, N, P, 3), contacts
@@ -26,6 +34,7 @@ field itself is numpy. ``decode_fn(x0) -> (joints (B, N, 22, 3), points (B, N, P
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from typing import Callable
 
 import torch
@@ -41,6 +50,7 @@ class GuidanceConfig:
     # overshoot and make the motion jerky. Goals were reached in every setting.
     steps: int = 40
     lr: float = 0.04
+    smooth_lambda: float = 3.0  # Whittaker smoothing of the pose channels before and after (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
     enabled: bool = True
@@ -86,6 +96,31 @@ def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: Guidan
     return {"contact": c, "penetration": p, "smoothness": s, "total": total}
 
 
+@lru_cache(maxsize=16)
+def _smoother(n: int, n_fixed: int, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    d = torch.diff(torch.eye(n, dtype=torch.float64), n=2, dim=0)
+    q = lam * d.T @ d
+    a = torch.eye(n, dtype=torch.float64) + q
+    return torch.linalg.inv(a[n_fixed:, n_fixed:]), q[n_fixed:, :n_fixed]
+
+
+def temporal_smooth(x: torch.Tensor, n_fixed: int, lam: float, dims: int | None = None) -> torch.Tensor:
+    """Whittaker-Henderson smoothing over frames of x (B, N, D): frames ``n_fixed:`` of channels
+    ``:dims`` become argmin ||y - x||^2 + lam ||D2 y||^2 with frames ``:n_fixed`` held as they are
+    (so the junction with the seed is smooth too). Linear and exact for straight lines; lam = 0
+    returns x. Other channels and the fixed frames are copied."""
+    n = x.shape[1]
+    if lam <= 0 or n - n_fixed < 1 or n < 3:
+        return x
+    dims = x.shape[2] if dims is None else dims
+    inv, q_fixed = _smoother(n, n_fixed, float(lam))
+    y = x[..., :dims].double()
+    free = inv @ (y[:, n_fixed:] - q_fixed @ y[:, :n_fixed])
+    out = x.clone()
+    out[:, n_fixed:, :dims] = free.to(x.dtype)
+    return out
+
+
 def guide_x0(
     x0: torch.Tensor,
     decode_fn: Callable,
@@ -93,8 +128,11 @@ def guide_x0(
     foot_heights: torch.Tensor,
     cfg: GuidanceConfig | None = None,
     n_fixed: int = 0,
+    smooth_dims: int | None = None,
 ) -> torch.Tensor:
-    """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed).
+    """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed),
+    with ``temporal_smooth`` of channels ``:smooth_dims`` before and after (none when
+    ``smooth_dims`` is None).
 
     The contact labels are read once from the input x0 (``decode_fn(x0)[2] > threshold``) and
     held fixed. Returns a new tensor (no grad).
@@ -102,6 +140,8 @@ def guide_x0(
     cfg = cfg or GuidanceConfig()
     if not cfg.enabled or cfg.steps <= 0:
         return x0
+    smooth = (lambda x: temporal_smooth(x, n_fixed, cfg.smooth_lambda, smooth_dims)) if smooth_dims else (lambda x: x)  # noqa: E731
+    x0 = smooth(x0)
     with torch.no_grad():
         contact = (decode_fn(x0)[2] > cfg.contact_threshold).to(x0)
     fixed = x0[:, :n_fixed].detach()
@@ -114,4 +154,4 @@ def guide_x0(
             loss = guidance_losses(x, decode_fn, height_fn, foot_heights, contact, cfg, first=n_fixed)["total"]
             loss.backward()
             opt.step()
-    return torch.cat([fixed, free.detach()], 1)
+    return smooth(torch.cat([fixed, free.detach()], 1))

@@ -307,7 +307,9 @@ class ScenicPipeline:
                 if not cfg.guidance.enabled:
                     return x0
                 dec = lambda x: self._decode_world(x, frame)[:3]  # noqa: E731
-                return guide_x0(x0, dec, patch.sample, bc["foot_heights"].to(dev), cfg.guidance, n_fixed=k)
+                # smooth the rotation and root channels, never the contact ones
+                return guide_x0(x0, dec, patch.sample, bc["foot_heights"].to(dev), cfg.guidance, n_fixed=k,
+                                smooth_dims=N_JOINTS * 6 + 3)
 
             x0 = sample(model_fn, sampler, (1, n, self.cfg.feature_dim), gen, final_fn=final_fn)
             x0 = torch.cat([seed_x, x0[:, k:]], 1)
