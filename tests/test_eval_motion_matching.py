@@ -68,3 +68,15 @@ def test_prompts_map_to_database_tags(train):
     assert mm.class_of(t) == mm.text_class[t]
     assert mm.class_of("go fast") == "run"
     assert mm.class_of("something unknown") is None  # the rollout then falls back to walking
+
+
+def test_unseen_prompts_take_the_class_of_the_nearest_phrasing():
+    from scenic_usd.eval.motion_matching import nearest_phrase_class
+
+    def bag_of_words(texts):  # a stand-in text space: word counts over a tiny vocabulary
+        vocab = ["zombie", "run", "jump", "walk", "hop"]
+        return np.array([[t.lower().count(w) for w in vocab] for t in texts], float)
+
+    classify = nearest_phrase_class(bag_of_words)
+    assert classify("walk upstairs like a zombie") == "zombie"
+    assert classify("jump jump") == "jump"

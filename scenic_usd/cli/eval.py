@@ -83,7 +83,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
 
     from scenic_usd.diffusion.guidance import GuidanceConfig
     from scenic_usd.eval import protocol as P
-    from scenic_usd.eval.motion_matching import MotionMatcher
+    from scenic_usd.eval.motion_matching import MotionMatcher, nearest_phrase_class
     from scenic_usd.eval.recogniser import dataset_split, load_recogniser
     from scenic_usd.model.pipeline import RolloutConfig, ScenicPipeline
     from scenic_usd.train.dataset import MotionWindows
@@ -120,7 +120,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
             built.append(P.rollout_method(name, lambda *a, pipe=pipe, **kw: pipe(*a, config=rollout, **kw)))
     for name, kind, _ in spec:  # motion matching shares the first model's text space for unseen prompts
         if kind == "mm":
-            mm = MotionMatcher.from_windows(MotionWindows(root, "train"), text_to_class=_text_classifier(text_embed))
+            classify = nearest_phrase_class(text_embed.embed) if text_embed is not None else None
+            mm = MotionMatcher.from_windows(MotionWindows(root, "train"), text_to_class=classify)
             built.insert([s[1] for s in spec].index("mm"), P.rollout_method(name, mm, deterministic=True))
 
     def n_runs(cases_, ms):
@@ -173,24 +174,6 @@ def _stage_case(path: str):
 def _result_json(r) -> dict:
     return {"name": r.name, "summary": {k: {"mean": m, "ci95": c} for k, (m, c) in r.summary.items()},
             "repeats": r.repeats}
-
-
-def _text_classifier(conditioner):
-    """Prompt -> class of the nearest known training text in the model's 64-d text space."""
-    if conditioner is None:
-        return None
-
-    def classify(text: str):
-        import numpy as np
-
-        from scenic_usd.motion.labels import PHRASES
-
-        names = [(c, p) for c, ps in PHRASES.items() for p in ps]
-        emb = conditioner.embed([p for _, p in names] + [text])
-        d = np.linalg.norm(emb[:-1] - emb[-1], axis=1)
-        return names[int(np.argmin(d))][0]
-
-    return classify
 
 
 @click.command("train-recogniser")

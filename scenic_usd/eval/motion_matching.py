@@ -297,3 +297,21 @@ def _ground_fn(surface, flat_z: float):
         return h if math.isfinite(h) else flat_z
 
     return ground
+
+
+def nearest_phrase_class(embed: Callable[[list[str]], np.ndarray]) -> Callable[[str], str]:
+    """Prompt -> the class of the nearest of the dataset's phrasings (``motion.labels.PHRASES``)
+    in a text space (``embed``: texts -> (n, d), e.g. a model's ``TextConditioner.embed``), for
+    prompts the database has never seen ("walk upstairs like a zombie")."""
+    from scenic_usd.motion.labels import PHRASES
+
+    names = [(c, p) for c, ps in PHRASES.items() for p in ps]
+    table: list[np.ndarray] = []  # embedded on first use: it may load a sentence encoder
+
+    def classify(text: str) -> str:
+        if not table:
+            table.append(np.asarray(embed([p for _, p in names]), np.float64))
+        e = np.asarray(embed([text]), np.float64)[0]
+        return names[int(np.argmin(np.linalg.norm(table[0] - e, axis=1)))][0]
+
+    return classify
