@@ -76,9 +76,9 @@ def test_stairs_feet_follow_the_steps(cli, tmp_path):
     gap = soles[..., 2] - ground
     contact = s.contacts > 0.5
     assert contact.any()
-    # Feet on the treads where they touch down: measured median |gap| 2.6-3.5 cm over seeds
-    # 0-2 with the final-step guidance (4.8-7.1 cm with its earlier 20 x 0.01 optimisation).
-    assert np.nanmedian(np.abs(gap[contact])) < 0.045
+    # Feet on the treads where they touch down: measured median |gap| 1.7-2.1 cm over seeds
+    # 0-2 with the final-step guidance (5.4-6.8 cm without it; the bar is 4.5 cm).
+    assert np.nanmedian(np.abs(gap[contact])) < 0.03
     assert root_climbed(s.root_pos, 0.75 * 0.8)
 
 
