@@ -96,17 +96,20 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     root = _dataset_root(data_dir)
     spec = parse_methods(methods, model)
     for _, kind, path in spec:
-        if kind == "model" and not (Path(path) / "model.safetensors").is_file() and not Path(path).is_dir():
+        if kind == "model" and not Path(path).exists():
             raise InputError(path, "no such model folder")
-    rec, rec_metrics = load_recogniser(recogniser or DEFAULT_RECOGNISER)
-    test = MotionWindows(root, "test")
-    if list(rec.cfg.classes) != list(test.classes):
-        raise InputError(recogniser or DEFAULT_RECOGNISER, f"recogniser classes {rec.cfg.classes} differ from the "
-                                                           f"dataset's {test.classes}")
-    ref = dataset_split(test, len(test.classes))
-    ref_feats, _ = rec.embed(ref["joints"])
-    picked = P.select_windows(ref["labels"], windows, seed) if windows else []
-    cases = P.window_cases(test, picked, tolerance_m=tolerance)
+    rec = rec_metrics = ref_feats = None
+    picked, cases = [], []
+    if windows:  # the test split and the recogniser; a stages-only run needs neither
+        rec, rec_metrics = load_recogniser(recogniser or DEFAULT_RECOGNISER)
+        test = MotionWindows(root, "test")
+        if list(rec.cfg.classes) != list(test.classes):
+            raise InputError(recogniser or DEFAULT_RECOGNISER, f"recogniser classes {rec.cfg.classes} differ from "
+                                                               f"the dataset's {test.classes}")
+        ref = dataset_split(test, len(test.classes))
+        ref_feats, _ = rec.embed(ref["joints"])
+        picked = P.select_windows(ref["labels"], windows, seed)
+        cases = P.window_cases(test, picked, tolerance_m=tolerance)
     stage_cases = [_stage_case(s) for s in stages]
 
     rollout = RolloutConfig(sampler=sampler, steps=steps, guidance=GuidanceConfig(enabled=guidance))
@@ -139,10 +142,12 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
             stage_results.append(r)
     bar.close()
 
-    title = (f"Test split: {len(cases)} windows of {root}, {repeats} repeats, {sampler}"
-             f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
-             f"recogniser test accuracy {rec_metrics.get('test_accuracy', float('nan')):.3f}")
-    tables = [P.format_table(results, title=title)] if results else []
+    tables = []
+    if results:
+        title = (f"Test split: {len(cases)} windows of {root}, {repeats} repeats, {sampler}"
+                 f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
+                 f"recogniser test accuracy {rec_metrics.get('test_accuracy', float('nan')):.3f}")
+        tables.append(P.format_table(results, title=title))
     if stage_results:
         tables.append(P.format_table(stage_results, title=f"Stages: {', '.join(str(s) for s in stages)}; {repeats} "
                                                            f"repeats, the stage's goals (scene metrics and goals reached)"))

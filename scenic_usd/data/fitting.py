@@ -216,6 +216,16 @@ def sample_heights(heights: np.ndarray, xy: np.ndarray, cell: float) -> np.ndarr
     return out[0] if single else out
 
 
+def sample_own_heights(heights: np.ndarray, xy: np.ndarray, cell: float) -> np.ndarray:
+    """Bilinear heights of N patches (N, S, S), each at its own points xy (N, ..., 2) -> (N, ...)."""
+    h = np.asarray(heights)
+    n = len(h)
+    idx, w, _ = bilinear_setup(xy, h.shape[-1], cell)
+    owner = np.repeat(np.arange(n), len(idx) // n)[:, None]
+    out = (h.reshape(n, -1)[owner, idx].astype(np.float32) * w).sum(-1)
+    return out.reshape(np.shape(xy)[:-1])
+
+
 def _weights(mask: np.ndarray, how: str) -> np.ndarray:
     """float32 (M,) weights that turn ``v @ w`` into the mean (or sum) over the masked samples."""
     k = int(mask.sum())

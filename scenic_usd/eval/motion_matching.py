@@ -38,8 +38,11 @@ from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_6d_to_matrix
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
-from scenic_usd.model.features import wrap_angle
+from scenic_usd.data.fitting import sample_own_heights
+from scenic_usd.eval.recogniser import window_labels
+from scenic_usd.model.features import heading_from_matrix, wrap_angle
 from scenic_usd.model.pipeline import GenerationResult, body_constants
+from scenic_usd.scene.surface import ground_height
 
 FUTURE = (10, 20, 30)
 ANKLES = (7, 8)
@@ -61,20 +64,6 @@ def _to_local(xy, origin_xy, heading):
     c, s = np.cos(-heading), np.sin(-heading)
     d = xy - origin_xy
     return np.stack([c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1]], -1)
-
-
-def _patch_heights(patch: np.ndarray, cell: float, xy: np.ndarray) -> np.ndarray:
-    """Bilinear heights of dataset patches (W, H, W') at window-frame xy (W, ..., 2)."""
-    h, w = patch.shape[1:]
-    gx = np.clip(xy[..., 0] / cell + (w - 1) / 2, 0, w - 1.001)
-    gy = np.clip(xy[..., 1] / cell + (h - 1) / 2, 0, h - 1.001)
-    x0, y0 = np.floor(gx).astype(int), np.floor(gy).astype(int)
-    fx, fy = gx - x0, gy - y0
-    idx = np.arange(len(patch)).reshape((-1,) + (1,) * (xy.ndim - 2))
-    p = patch.astype(np.float32)
-    v00, v01 = p[idx, y0, x0], p[idx, y0, x0 + 1]
-    v10, v11 = p[idx, y0 + 1, x0], p[idx, y0 + 1, x0 + 1]
-    return (v00 * (1 - fx) + v01 * fx) * (1 - fy) + (v10 * (1 - fx) + v11 * fx) * fy
 
 
 def pose_features(joints: np.ndarray, ground: np.ndarray, heading: np.ndarray) -> np.ndarray:
@@ -110,8 +99,8 @@ class MotionMatcher:
         self.root_pos = root_pos
         self.contacts = np.asarray(contacts, np.float32)
         self.joints = joints.numpy()
-        self.heading = np.arctan2(self.local_rot[:, :, 0, 1, 0], self.local_rot[:, :, 0, 0, 0])
-        self.ground = _patch_heights(np.asarray(patch), cell, root_pos[..., :2])  # (W, N) under the pelvis
+        self.heading = heading_from_matrix(self.local_rot[:, :, 0])
+        self.ground = sample_own_heights(patch, root_pos[..., :2], cell)  # (W, N) under the pelvis
         nf = n - max(FUTURE)
         wi, fi = np.meshgrid(np.arange(w), np.arange(nf), indexing="ij")
         self.entry_w, self.entry_f = wi.ravel(), fi.ravel()
@@ -123,8 +112,7 @@ class MotionMatcher:
         self.entry_class = np.array([np.bincount(lab[a, b + 1:b + 31], minlength=len(self.classes)).argmax()
                                      for a, b in zip(self.entry_w, self.entry_f)], np.int64)
         travel = np.linalg.norm(root_pos[:, -1, :2] - root_pos[:, N_SEED - 1, :2], axis=-1) / (n - N_SEED)
-        wlab = lab[:, N_SEED:]
-        win_class = np.array([np.bincount(r, minlength=len(self.classes)).argmax() for r in wlab])
+        win_class = window_labels(lab, len(self.classes))
         self.speed = {c: float(np.median(travel[win_class == i])) for i, c in enumerate(self.classes)
                       if (win_class == i).any()}
         self.text_class = {}
@@ -176,7 +164,8 @@ class MotionMatcher:
             raise InputError("goals", "at least one goal is needed")
         cfg = self.cfg
         pelvis_h = body_constants()["pelvis_height"]
-        ground_at = _ground_fn(surface, float(start[2]))
+        flat_z = float(start[2])
+        ground_at = lambda xy, z_hint: ground_height(surface, (xy[0], xy[1], z_hint), flat_z)  # noqa: E731
         if seed_motion is not None:
             pos = np.asarray(seed_motion["root_pos"], np.float32)[-N_SEED:]
             rot = np.asarray(seed_motion["local_rot"], np.float32)[-N_SEED:]
@@ -210,7 +199,7 @@ class MotionMatcher:
                 d = float(np.hypot(p[0] - g.position[0], p[1] - g.position[1]))
                 ok = d <= g.tolerance_m
                 if ok and last_goal:
-                    hd = math.atan2(r[0, 1, 0], r[0, 0, 0])
+                    hd = float(heading_from_matrix(r[0]))
                     ok = abs(float(wrap_angle(hd - math.radians(g.heading_deg)))) <= math.radians(cfg.heading_tolerance_deg)
                 if ok:
                     reached[gi] = True
@@ -244,7 +233,7 @@ class MotionMatcher:
         joints, _ = forward_kinematics(torch.as_tensor(pos2), torch.as_tensor(rot2))
         joints = joints.numpy()
         root = pos2[-1].astype(np.float64)
-        heading = math.atan2(rot2[-1, 0, 1, 0], rot2[-1, 0, 0, 0])
+        heading = float(heading_from_matrix(rot2[-1, 0]))
         g0 = ground_at(root[:2], root[2])
         pose = pose_features(joints[None], np.array([g0]), np.array([heading]))[0]
         xy, hd = self._desired(root[:2], heading, goal, last_goal, self.speed[cls])
@@ -263,7 +252,7 @@ class MotionMatcher:
         n = self.cfg.search_every
         idx = np.arange(f, f + n + 1)  # frame f is the alignment frame, not played
         h_db = self.heading[w, f]
-        h_cur = math.atan2(cur_rot[0, 1, 0], cur_rot[0, 0, 0])
+        h_cur = float(heading_from_matrix(cur_rot[0]))
         dh = h_cur - h_db
         c, s = math.cos(dh), math.sin(dh)
         rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
@@ -285,18 +274,6 @@ class MotionMatcher:
             out_r.append(r.numpy().astype(np.float32))
             out_p.append(np.array([xy[i, 0], xy[i, 1], z[i] + a * z_off], np.float32))
         return out_p, out_r, list(self.contacts[w, idx[1:]])
-
-
-def _ground_fn(surface, flat_z: float):
-    """(xy, z_hint) -> ground height: the surface's under (x, y, z_hint), flat ground without one."""
-    if surface is None:
-        return lambda xy, z_hint: flat_z
-
-    def ground(xy, z_hint):
-        h = float(np.asarray(surface.height_below(np.array([[xy[0], xy[1], z_hint]], np.float64)))[0])
-        return h if math.isfinite(h) else flat_z
-
-    return ground
 
 
 def nearest_phrase_class(embed: Callable[[list[str]], np.ndarray]) -> Callable[[str], str]:

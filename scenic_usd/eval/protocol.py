@@ -39,6 +39,7 @@ from scenic_usd.eval import metrics as M
 from scenic_usd.eval.recogniser import ActionRecogniser, fixed_length, window_labels
 from scenic_usd.eval.stats import bootstrap_ci, diversity, fid, mean_ci, multimodality
 from scenic_usd.goal import Goal
+from scenic_usd.model.features import heading_from_matrix
 from scenic_usd.scene.surface import SurfaceField
 
 N_SEED = 10
@@ -94,7 +95,7 @@ def window_cases(data, indices: Sequence[int], tolerance_m: float = 0.15, max_se
         surface = patch_surface(data.patch[i].astype(np.float32), cell)
         end = root[-1]
         ground = float(surface.height_below(np.array([[end[0], end[1], end[2]]]))[0])
-        heading = math.degrees(math.atan2(rot[-1, 0, 1, 0], rot[-1, 0, 0, 0]))
+        heading = math.degrees(float(heading_from_matrix(rot[-1, 0])))
         text = data.texts[int(data.text_ids[i, -1])]
         goal = Goal((float(end[0]), float(end[1]), ground), heading, text, tolerance_m=tolerance_m, name=f"window {i}")
         truth = {"root_pos": root.astype(np.float32), "local_rot": rot, "contacts": data.contacts[i]}
@@ -164,7 +165,7 @@ def score_motion(motion: dict, case: Case) -> dict:
     toes = M.soles(joints[gen])[:, 2:]
     toe_ground = case.surface.height_below(toes + [0.0, 0.0, SEARCH_UP])
     toe_ground = np.where(np.isfinite(toe_ground), toe_ground, toes[..., 2])
-    heading = np.arctan2(rot[:, 0, 1, 0], rot[:, 0, 0, 0])
+    heading = heading_from_matrix(rot[:, 0])
     out = {
         "penetration_cm": M.penetration_cm(pts, case.surface),
         "contact_cm": M.contact_distance_cm(joints[gen], np.asarray(motion["contacts"])[gen], case.surface),

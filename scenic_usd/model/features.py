@@ -110,7 +110,9 @@ def heading_from_6d(d6: torch.Tensor) -> torch.Tensor:
     return torch.atan2(d6[..., 3], d6[..., 0])
 
 
+@numpy_in_out
 def heading_from_matrix(r: torch.Tensor) -> torch.Tensor:
+    """Yaw (...) of ``R @ +X`` for (..., 3, 3) root rotations."""
     return torch.atan2(r[..., 1, 0], r[..., 0, 0])
 
 

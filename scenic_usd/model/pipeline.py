@@ -69,6 +69,7 @@ from scenic_usd.model.features import (
 )
 from scenic_usd.model.scene import STEP_UP, HeightPatch, root_path, scene_features, straight_path
 from scenic_usd.model.text import BLEND_FRAMES, TextBlendState, TextConditioner, blend_text_sequence
+from scenic_usd.scene.surface import ground_height
 
 
 @lru_cache(maxsize=1)
@@ -157,12 +158,6 @@ class ScenicPipeline:
         pos[:, 2] += body_constants()["pelvis_height"]
         return pos, matrix_to_rotation_6d(rot), torch.ones(k, 4)
 
-    def _ground(self, surface, xyz, fallback: float) -> float:
-        if surface is None:
-            return fallback
-        h = float(np.asarray(surface.height_below(np.asarray(xyz, np.float64)[None]))[0])
-        return h if math.isfinite(h) else fallback
-
     def _decode_world(self, x0: torch.Tensor, frame: Frame):
         """Normalised features -> world joints (B, N, 22, 3), proxy points, contacts, root, 6D."""
         rot6d, pos, con = unpack_features(self.normalizer.denormalize(x0))
@@ -214,7 +209,7 @@ class ScenicPipeline:
             con = seed_motion.get("contacts")
             con = torch.ones(len(rp), 4) if con is None else torch.as_tensor(np.asarray(con), dtype=torch.float32)
             pos, rot6d, con = rp[-k:], matrix_to_rotation_6d(lr[-k:]), con[-k:]
-            ground0 = self._ground(surface, pos[-1].numpy(), float(pos[-1, 2]) - pelvis_h)
+            ground0 = ground_height(surface, pos[-1].numpy(), float(pos[-1, 2]) - pelvis_h)
         else:
             ground0 = float(start[2])
             pos, rot6d, con = self.rest_seed(start, start_heading_deg)
@@ -240,7 +235,7 @@ class ScenicPipeline:
             seed_rot = torch.cat(H_rot)[-k:].to(dev)
             seed_con = torch.cat(H_con)[-k:].to(dev)
             cur = seed_pos[-1]
-            ground = self._ground(surface, cur.cpu().numpy(), ground)
+            ground = ground_height(surface, cur.cpu().numpy(), ground)
             # -- sub-goal
             gxy = torch.tensor(g.position[:2], dtype=torch.float32, device=dev)
             new_emb = torch.from_numpy(self.text.embed([g.text])).to(dev)
@@ -252,7 +247,7 @@ class ScenicPipeline:
                 sub_h = math.atan2(float(dvec[1]), float(dvec[0]))
                 a = reach / dist
                 guess = ground + a * (g.position[2] - ground)
-                sub_z = self._ground(surface, (float(sub_xy[0]), float(sub_xy[1]), max(ground, g.position[2]) + STEP_UP),
+                sub_z = ground_height(surface, (float(sub_xy[0]), float(sub_xy[1]), max(ground, g.position[2]) + STEP_UP),
                                      guess)
             else:
                 sub_xy, sub_h, sub_z = gxy, math.radians(g.heading_deg), float(g.position[2])
@@ -261,7 +256,7 @@ class ScenicPipeline:
                 frame = goal_frame
                 goal_vec = None
             else:
-                g0 = self._ground(surface, seed_pos[0].cpu().numpy(), ground)
+                g0 = ground_height(surface, seed_pos[0].cpu().numpy(), ground)
                 frame = Frame(torch.cat([seed_pos[0, :2], torch.tensor([g0], device=dev)])[None],
                               heading_from_6d(seed_rot[0, 0])[None])
                 goal_vec = goal_vector(goal_frame, frame)

@@ -435,6 +435,15 @@ class SurfaceField:
 # ---------------------------------------------------------------------- helpers
 
 
+def ground_height(surface, xyz, fallback: float) -> float:
+    """Height of the surface below the point xyz (``surface.height_below``), or ``fallback``
+    where there is none or there is no surface (None: flat ground at ``fallback``)."""
+    if surface is None:
+        return fallback
+    h = float(np.asarray(surface.height_below(np.asarray(xyz, np.float64).reshape(1, 3)))[0])
+    return h if math.isfinite(h) else fallback
+
+
 def _check_cell(cell) -> float:
     cell = float(cell)
     if not (cell > 0 and math.isfinite(cell)):
