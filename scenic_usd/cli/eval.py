@@ -85,6 +85,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     from scenic_usd.eval import protocol as P
     from scenic_usd.eval.motion_matching import MotionMatcher, nearest_phrase_class
     from scenic_usd.eval.recogniser import dataset_split, load_recogniser
+    from scenic_usd.generate import DEFAULT_MODEL
+    from scenic_usd.model.bundle import load_model
     from scenic_usd.model.pipeline import RolloutConfig, ScenicPipeline
     from scenic_usd.train.dataset import MotionWindows
 
@@ -113,18 +115,19 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     stage_cases = [_stage_case(s) for s in stages]
 
     rollout = RolloutConfig(sampler=sampler, steps=steps, guidance=GuidanceConfig(enabled=guidance))
-    built, text_embed = [], None
+    built = []
     for name, kind, path in spec:
         if kind == "gt":
             built.append(P.ground_truth_method())
         elif kind == "model":
             pipe = ScenicPipeline.from_pretrained(path)
-            text_embed = pipe.text if text_embed is None else text_embed
             built.append(P.rollout_method(name, lambda *a, pipe=pipe, **kw: pipe(*a, config=rollout, **kw)))
-    for name, kind, _ in spec:  # motion matching shares the first model's text space for unseen prompts
+    for name, kind, _ in spec:
         if kind == "mm":
-            classify = nearest_phrase_class(text_embed.embed) if text_embed is not None else None
-            mm = MotionMatcher.from_windows(MotionWindows(root, "train"), text_to_class=classify)
+            # unseen prompts are classified in the shipped model's text space, whatever else runs
+            default_text = load_model(DEFAULT_MODEL)[1].conditioner()
+            mm = MotionMatcher.from_windows(MotionWindows(root, "train"),
+                                            text_to_class=nearest_phrase_class(default_text.embed))
             built.insert([s[1] for s in spec].index("mm"), P.rollout_method(name, mm, deterministic=True))
 
     def n_runs(cases_, ms):
