@@ -25,6 +25,7 @@ import numpy as np
 
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
+from scenic_usd.io.hashing import update_with_file
 
 CONVERTER_VERSION = "1"
 
@@ -176,9 +177,7 @@ class Converter(ABC):
         h.update(json.dumps(asdict(self.config), sort_keys=True, default=str).encode())
         for f in _files_of(source):
             h.update(os.fsencode(f.relative_to(source) if source.is_dir() else f.name))
-            with open(f, "rb") as fh:
-                for block in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(block)
+            update_with_file(h, f)
         return h.hexdigest()
 
 

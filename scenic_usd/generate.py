@@ -29,6 +29,7 @@ from pxr import Usd
 import scenic_usd
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
+from scenic_usd.io.hashing import file_sha256
 from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage.character import CharacterStart, read_character
 from scenic_usd.stage.contract import CHARACTER, open_stage
@@ -132,11 +133,7 @@ def load_generator(model: str | os.PathLike | None = None, text_encoder: Callabl
 
 
 def model_hash(folder: Path) -> str:
-    h = hashlib.sha256()
-    with open(folder / "model.safetensors", "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(folder / "model.safetensors")
 
 
 def check_scene(goals: list[Goal], start: CharacterStart, surface) -> None:

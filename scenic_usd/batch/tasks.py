@@ -26,6 +26,7 @@ from pathlib import Path
 
 from scenic_usd.batch.manifest import Row
 from scenic_usd.errors import InputError
+from scenic_usd.io.hashing import file_sha256
 
 _MODELS: dict = {}  # model folder ("" = the shipped model) -> generate.LoadedModel, per process
 
@@ -137,15 +138,7 @@ def generate_key(stage: str, options, model_hash: str) -> str:
         files.append(str(options.body_model))
     for f in files:
         h.update(os.fsencode(os.path.basename(f)))
-        h.update(_file_hash(f).encode())
-    return h.hexdigest()
-
-
-def _file_hash(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
+        h.update(file_sha256(f).encode())
     return h.hexdigest()
 
 
