@@ -99,3 +99,14 @@ def test_parallel_workers_give_the_same_numbers():
     one = P.evaluate([P.ground_truth_method()], cases, workers=1)[0]
     two = P.evaluate([P.ground_truth_method()], cases, workers=2)[0]
     assert one.summary == two.summary
+
+
+def test_text_accuracy_is_the_share_of_motions_recognised_as_their_class():
+    class Stub:  # "recognises" a motion by how deep it is sunk: 0 cm -> class 0, else class 1
+        def embed(self, joints):
+            sunk = joints[:, -1, 0, 2] < default_proxy().joints_rest[0, 2] - 0.01
+            return np.stack([sunk.astype(float), np.zeros(len(joints))], 1), sunk.astype(int)
+
+    cases = [standing_case(0.0), standing_case(0.03), standing_case(0.0)]  # labels are all 0
+    res = P.evaluate([P.ground_truth_method()], cases, recogniser=Stub(), reference_features=np.zeros((4, 2)))[0]
+    assert res.summary["text_accuracy"][0] == pytest.approx(2 / 3)
