@@ -32,7 +32,7 @@ def gait_rows():
     rows[0:2, 0] = 1  # stand
     rows[2, [0, 1]] = (0.4, 0.6)  # blend -> walk
     rows[3, 2] = 1  # jog -> run
-    rows[4, 6] = 1  # crawl -> crouch
+    rows[4, 6] = 1  # crawl
     rows[5, 5] = 1  # jump
     rows[5, 7] = 1  # the independent flag
     return rows
@@ -46,7 +46,7 @@ def test_read_plain_and_gz(tmp_path):
     for name in ("Clip_000.gait", "Other_000.gait.gz"):
         np.testing.assert_array_equal(read_pfnn_gait(tmp_path / name), rows)
     labels = pfnn_frame_labels(rows)
-    assert list(labels) == ["stand", "stand", "walk", "run", "crouch", "jump"]
+    assert list(labels) == ["stand", "stand", "walk", "run", "crawl", "jump"]
     # found next to a BVH or in ../labels
     (tmp_path / "bvh").mkdir()
     (tmp_path / "labels").mkdir()
@@ -63,7 +63,7 @@ def test_beam_clip_walks_become_balance():
 
 
 @pytest.mark.parametrize("content, message", [(b"1 2 3\n", "8 columns"), (b"1 a 0 0 0 0 0 0\n", "non-numeric"),
-                                              (b"\x1f\x8bbroken", "corrupt gzip")])
+                                              (b"\x1f\x8bbroken", "corrupt or truncated gzip")])
 def test_bad_gait_files(tmp_path, content, message):
     p = tmp_path / "x.gait"
     p.write_bytes(content)
@@ -79,7 +79,7 @@ def test_bad_gait_files(tmp_path, content, message):
         ("humanoid3d_walk_wrap.txt", "walk"),
         ("humanoid3d_run_left_turn.txt", "run"),
         ("humanoid3d_jog_mirror.txt", "run"),
-        ("humanoid3d_crawl_wrap.txt", "crouch"),
+        ("humanoid3d_crawl_wrap.txt", "crawl"),
         ("humanoid3d_jump.txt", "jump"),
         ("humanoid3d_backflip_wrap.txt", None),
         ("humanoid3d_spinkick_wrap.txt", None),
@@ -149,8 +149,10 @@ def _walk_stop(t_stand=30, t_walk=60, speed=1.2, fps=30.0):
     return np.stack([x, np.zeros_like(x), np.full_like(x, 0.9)], axis=1)
 
 
-def test_label_vocabulary_is_the_ten_plus_other():
-    assert LABELS == CLASSES + (OTHER,) and OTHER == "other" and len(CLASSES) == 10
+def test_label_vocabulary_is_scenics_ten_and_the_new_classes_plus_other():
+    assert CLASSES[:10] == ("stand", "walk", "run", "crouch", "climb", "jump", "hop", "balance", "zombie", "push")
+    assert {"sit", "lie", "crawl"} <= set(CLASSES[10:])
+    assert LABELS == CLASSES + (OTHER,) and OTHER == "other" and len(set(LABELS)) == len(LABELS)
 
 
 def test_clip_labels_descriptions_other_and_stand():
@@ -162,7 +164,7 @@ def test_clip_labels_descriptions_other_and_stand():
     labels, texts = clip_labels("terrainrlsim/motions/humanoid3d_backflip.txt", _Clip(np.zeros((20, 3))))
     assert set(labels) == {"other"} and set(texts) == {"a person does a backflip"}
     labels, texts = clip_labels("terrainrlsim/motions/humanoid3d_crawl_wrap.txt", _Clip(np.zeros((20, 3))))
-    assert set(labels) == {"crouch"} and set(texts) == {"a person crawls on all fours"}
+    assert set(labels) == {"crawl"} and set(texts) == {"a person crawls on all fours"}
     labels, _ = clip_labels("cmu/yuki-koyama_bvh11/131_03.bvh", _Clip(np.zeros((20, 3))))
     assert set(labels) == {"hop"}
     # no description: class phrasings, deterministic per clip path, varied across clips
@@ -177,9 +179,9 @@ def test_clip_labels_descriptions_other_and_stand():
 def test_clip_labels_from_pfnn_gait(tmp_path):
     rows = np.zeros((120, 8))
     rows[:60, 2] = 1  # jog -> run
-    rows[60:, 6] = 1  # crawl -> crouch
+    rows[60:, 6] = 1  # crawl
     g = tmp_path / "Clip_000.gait"
     g.write_text("\n".join(" ".join(f"{v:g}" for v in r) for r in rows) + "\n")
     labels, texts = clip_labels("pfnn/bvh/Clip_000.bvh", _Clip(np.zeros((30, 3))), g, 120.0)
-    assert list(labels) == ["run"] * 15 + ["crouch"] * 15
-    assert texts[0] in PHRASES["run"] and texts[-1] in PHRASES["crouch"]
+    assert list(labels) == ["run"] * 15 + ["crawl"] * 15
+    assert texts[0] in PHRASES["run"] and texts[-1] in PHRASES["crawl"]

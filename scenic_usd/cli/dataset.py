@@ -35,30 +35,41 @@ def dataset():
 @click.option("--limit-clips", default=None, type=click.IntRange(1, None),
               help="Use only this many clips (a deterministic random subset).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed for patches, split and subset.")
-@click.option("--variants", default=3, show_default=True, type=click.IntRange(1, 50),
-              help="Best-fitting terrains kept per segment (each gives its own windows).")
+@click.option("--variants", default=1, show_default=True, type=click.IntRange(1, 50),
+              help="Best-fitting terrains kept per fitted segment (each gives its own windows).")
+@click.option("--skip-source", "skip_sources", multiple=True,
+              type=click.Choice(["pfnn", "cmu", "terrainrlsim", "bandai", "lafan1", "samp", "quaternius", "stairs",
+                                 "custom"]),
+              help="Leave a source out (repeatable).")
 @click.option("--no-mirror", is_flag=True, help="Skip the mirrored copy of every window.")
 @click.option("--patch-db", default=None, type=click.Path(dir_okay=False),
               help="Use this patch database (.npz from an earlier build) instead of building one.")
 @click.option("--no-resume", is_flag=True, help="Redo clips that already have a done marker.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def build_cmd(source, out, workers, n_patches, limit_clips, seed, variants, no_mirror, patch_db, no_resume, quiet):
+def build_cmd(source, out, workers, n_patches, limit_clips, seed, variants, skip_sources, no_mirror, patch_db,
+              no_resume, quiet):
     """Fit terrain patches to every clip and write train/test shards.
 
-    Clips are cut into 60-frame segments (stride 30), each fitted against the whole patch
-    database (PFNN's terrain fitting); the best patches give 40-frame windows (the first and
-    the last 40 frames of each segment), also mirrored. Reruns skip finished clips.
+    Sources (each can be left out with --skip-source): pfnn, cmu (cmu/ and cmu_more/),
+    terrainrlsim, bandai (stylised locomotion), lafan1 (obstacles, crawling, lying, pushing,
+    falls), samp (sitting and lying, with fitted seats), quaternius (glTF loops), stairs (Bandai
+    walks warped onto stairs) and custom (clips/*.npz). Clips are cut into 60-frame segments
+    (stride 30); a segment on level floor with boxes (seats, obstacles, steps) keeps them, any
+    other is fitted against the whole patch database (PFNN's terrain fitting). Each gives
+    40-frame windows (the first and the last 40 frames of each segment), also mirrored. Reruns
+    skip finished clips.
 
     \b
     Example:
       scenic-usd dataset build --source ../shared/data -o data/scenic
       scenic-usd dataset build --source ../shared/data -o /tmp/small --limit-clips 4 --patches 2000
+      scenic-usd dataset build --source ../shared/data -o data/nosamp --skip-source samp
     """
     from scenic_usd.data.build import build_dataset
 
     meta = build_dataset(source, out, workers=workers, n_patches=n_patches, limit_clips=limit_clips, seed=seed,
                          variants=variants, mirror=not no_mirror, patch_db=patch_db, resume=not no_resume,
-                         progress=not quiet)
+                         progress=not quiet, skip_sources=tuple(skip_sources))
     c = meta["counts"]
     fe = meta["fit_error_cm"]
     click.echo(f"train: {c['train']['windows']} windows from {c['train']['clips']} clips; "
@@ -73,7 +84,7 @@ def build_cmd(source, out, workers, n_patches, limit_clips, seed, variants, no_m
 @click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
 @click.option("--all-classes", is_flag=True, help="List classes with no data too.")
 def stats_cmd(directory, as_json, all_classes):
-    """Minutes per class per split (from per-frame labels) and window counts of a built dataset.
+    """Minutes and windows per class, source and style, per split, and the number of distinct texts.
 
     \b
     Example:

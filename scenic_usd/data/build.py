@@ -40,8 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from scenic_usd.motion import labels as L
-from scenic_usd.data.fitting import FitConfig, fit_segment, terrain_contacts
-from scenic_usd.data.patches import PATCH_CELL, PatchDB, build_patch_db
+from scenic_usd.data.fitting import FitConfig, canonical_frame, fit_segment, terrain_contacts, to_frame
+from scenic_usd.data.objects import (MAX_BOXES, TERRAIN_KINDS, ObjectTrack, mirror_boxes, pack_boxes, rasterize,
+                                     transform_boxes)
+from scenic_usd.data.patches import PATCH_CELL, PATCH_SIZE, PatchDB, build_patch_db
 from scenic_usd.data.shards import FPS, SEED_FRAMES, WINDOW, write_shard
 from scenic_usd.data.sources import DATASETS, ClipSpec, clip_key, discover_clips, load_clip
 from scenic_usd.errors import InputError
@@ -49,7 +51,7 @@ from scenic_usd.errors import InputError
 __all__ = ["BuildOptions", "build_dataset", "segment_starts", "assign_split", "process_clip", "clip_windows",
            "FORMAT_VERSION", "SEGMENT"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: boxes per window, floor segments, sources and styles
 SEGMENT = 60
 
 
@@ -62,13 +64,14 @@ class BuildOptions:
     test_fraction: float = 0.1
     segment_stride: int = 30
     window_starts: tuple[int, ...] = (0, 20)
-    variants: int = 3
+    variants: int = 1  # best terrains per fitted segment (PFNN keeps 10 for its 1 h; 3.5 h need fewer)
     mirror: bool = True
     shard_size: int = 2048
     resume: bool = True
     progress: bool = True
     include_mirror_files: bool = False
     patch_db: str | None = None  # an existing PatchDB .npz to use instead of building one
+    skip_sources: tuple[str, ...] = ()  # sources.SOURCES names to leave out
     fit: FitConfig = field(default_factory=FitConfig)
 
     def fingerprint(self, patch_meta: dict) -> str:
@@ -82,6 +85,7 @@ class BuildOptions:
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "fit"}
         d["window_starts"] = list(self.window_starts)
+        d["skip_sources"] = list(self.skip_sources)
         d["fit"] = self.fit.to_dict()
         return d
 
@@ -114,6 +118,26 @@ def assign_split(rels: list[str], seed: int = 0, test_fraction: float = 0.1) -> 
 # --------------------------------------------------------------------------- per clip
 
 
+def _segment_grounds(clip, seg, s0: int, tracks, opts: BuildOptions, heights, sources, cell: float):
+    """The segment in its patch frame and its ground variants [(patch, boxes, source name)].
+
+    A "floor" clip, or a segment that uses a terrain box (an obstacle, a step), stands on the
+    flat floor (z = 0 of the clip) with those boxes rasterised into the patch; any other
+    segment gets the ``opts.variants`` best patches of the terrain fit. Either way the boxes of
+    the segment's object tracks are moved into the patch frame.
+    """
+    near = [t for t in tracks if t.start < s0 + SEGMENT and t.end > s0]
+    boxes = [t.box for t in near]
+    if clip.meta.get("terrain") == "floor" or any(b.kind in TERRAIN_KINDS for b in boxes):
+        centre, yaw = canonical_frame(seg)
+        local = transform_boxes(boxes, centre, yaw, 0.0)
+        patch = rasterize(local, PATCH_SIZE, cell)
+        return to_frame(seg, centre, yaw, 0.0), [(patch, near, local, "floor")], None
+    fit = fit_segment(seg, heights, opts.fit, cell, sources)
+    local = transform_boxes(boxes, fit.centre, fit.yaw, fit.z0)
+    return fit.clip, [(tf.patch, near, local, tf.source) for tf in fit.fits[: opts.variants]], fit
+
+
 def clip_windows(clip, heights, sources, opts: BuildOptions, cell: float = PATCH_CELL):
     """All windows of one clip: (dict of per-window arrays with local text ids, text list, stats)."""
     from scenic_usd.body.rotations import matrix_to_rotation_6d
@@ -131,38 +155,49 @@ def clip_windows(clip, heights, sources, opts: BuildOptions, cell: float = PATCH
             out[k] = tindex[s]
         return out
 
-    cols = {k: [] for k in ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch")}
-    stats = {"segments": 0, "err_before_cm": [], "err_after_cm": [], "coverage": [], "patch_sources": {},
-             "energy": []}
+    tracks = [ObjectTrack.from_dict(d) for d in clip.meta.get("objects", [])]
+    cols = {k: [] for k in ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch", "boxes")}
+    stats = {"segments": 0, "floor_segments": 0, "err_before_cm": [], "err_after_cm": [], "coverage": [],
+             "patch_sources": {}, "energy": [], "class_windows": {}}
     for s0 in segment_starts(clip.num_frames, SEGMENT, opts.segment_stride):
         seg = clip.slice(s0, s0 + SEGMENT)
-        fit = fit_segment(seg, heights, opts.fit, cell, sources)
+        seg_c, grounds, fit = _segment_grounds(clip, seg, s0, tracks, opts, heights, sources, cell)
         stats["segments"] += 1
-        stats["coverage"].append(fit.coverage)
-        for v, tf in enumerate(fit.fits[: opts.variants]):
-            if v == 0:
-                stats["err_before_cm"].append(tf.err_before_cm)
-                stats["err_after_cm"].append(tf.err_after_cm)
-                stats["energy"].append(tf.energy)
-            stats["patch_sources"][tf.source] = stats["patch_sources"].get(tf.source, 0) + 1
-            seg_c = fit.clip.copy()
-            seg_c.contacts = terrain_contacts(seg_c, tf.patch, cell)
+        if fit is None:
+            stats["floor_segments"] += 1
+        else:
+            stats["coverage"].append(fit.coverage)
+            best = fit.fits[0]
+            stats["err_before_cm"].append(best.err_before_cm)
+            stats["err_after_cm"].append(best.err_after_cm)
+            stats["energy"].append(best.energy)
+        for patch, near, local, src_name in grounds:
+            stats["patch_sources"][src_name] = stats["patch_sources"].get(src_name, 0) + 1
+            seg_v = seg_c.copy()
+            seg_v.contacts = terrain_contacts(seg_v, patch, cell)
             for w0 in opts.window_starts:
                 if w0 + WINDOW > SEGMENT:
                     continue
-                win = seg_c.slice(w0, w0 + WINDOW)
-                variants = [(win, tf.patch)]
+                win = seg_v.slice(w0, w0 + WINDOW)
+                a, b = s0 + w0, s0 + w0 + WINDOW
+                wboxes = [bx for t, bx in zip(near, local) if t.start < b and t.end > a]
+                variants = [(win, patch, wboxes)]
                 if opts.mirror:
-                    variants.append((win.mirror(), np.ascontiguousarray(tf.patch[::-1, :])))
-                for wc, patch in variants:
+                    variants.append((win.mirror(), np.ascontiguousarray(patch[::-1, :]), mirror_boxes(wboxes)))
+                for wc, pv, bv in variants:
+                    lab = np.array([cls_index[c] for c in wc.labels], dtype=np.int32)
                     cols["root_pos"].append(wc.root_pos.astype(np.float32))
                     cols["rot6d"].append(np.asarray(matrix_to_rotation_6d(wc.local_rot), dtype=np.float32))
                     cols["contacts"].append(wc.contacts.astype(np.float32))
                     cols["text_ids"].append(tid(wc.texts))
-                    cols["label_ids"].append(np.array([cls_index[c] for c in wc.labels], dtype=np.int32))
-                    cols["patch"].append(patch.astype(np.float32))
+                    cols["label_ids"].append(lab)
+                    cols["patch"].append(pv.astype(np.float32))
+                    cols["boxes"].append(pack_boxes(bv))
+                    major = L.LABELS[int(np.bincount(lab).argmax())]
+                    stats["class_windows"][major] = stats["class_windows"].get(major, 0) + 1
     shapes = {"root_pos": (0, WINDOW, 3), "rot6d": (0, WINDOW, 22, 6), "contacts": (0, WINDOW, 4),
-              "text_ids": (0, WINDOW), "label_ids": (0, WINDOW), "patch": (0, 128, 128)}
+              "text_ids": (0, WINDOW), "label_ids": (0, WINDOW), "patch": (0, PATCH_SIZE, PATCH_SIZE),
+              "boxes": (0, MAX_BOXES, 8)}
     arrays = {k: (np.stack(v) if v else np.zeros(shapes[k], dtype=np.int32 if "ids" in k else np.float32))
               for k, v in cols.items()}
     return arrays, texts, stats
@@ -194,7 +229,8 @@ def process_clip(spec: ClipSpec, parts_dir: str, fingerprint: str, opts: BuildOp
     db = db if db is not None else _WORKER["db"]
     key = clip_key(spec.rel)
     t0 = time.perf_counter()
-    marker = {"rel": spec.rel, "key": key, "dataset": spec.dataset, "fingerprint": fingerprint, "windows": 0}
+    marker = {"rel": spec.rel, "key": key, "dataset": spec.dataset, "source": spec.source, "style": spec.style,
+              "fingerprint": fingerprint, "windows": 0}
     try:
         clip, info = load_clip(spec, fps=FPS, min_frames=SEGMENT)
         arrays, texts, st = clip_windows(clip, db.heights, db.source, opts, db.cell)
@@ -203,7 +239,10 @@ def process_clip(spec: ClipSpec, parts_dir: str, fingerprint: str, opts: BuildOp
             "frames": clip.num_frames,
             "class_frames": {str(k): int(v) for k, v in zip(labels, counts)},
             "windows": int(len(arrays["root_pos"])),
+            "class_windows": st["class_windows"],
             "segments": st["segments"],
+            "floor_segments": st["floor_segments"],
+            "objects": len(clip.meta.get("objects", [])),
             "fit_err_before_cm": _mean(st["err_before_cm"]),
             "fit_err_after_cm": _mean(st["err_after_cm"]),
             "fit_err_after_max_cm": float(np.nanmax(st["err_after_cm"])) if st["err_after_cm"] else float("nan"),
@@ -278,7 +317,8 @@ def build_dataset(source_dir: str | os.PathLike, out_dir: str | os.PathLike, opt
         setattr(opts, k, v)
     source_dir, out_dir = Path(source_dir), Path(out_dir)
     log = (lambda msg: __import__("tqdm").tqdm.write(msg)) if opts.progress else (lambda msg: None)
-    specs = _select(discover_clips(source_dir, opts.include_mirror_files), opts.limit_clips, opts.seed)
+    specs = _select(discover_clips(source_dir, opts.include_mirror_files, opts.skip_sources), opts.limit_clips,
+                    opts.seed)
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = out_dir / "parts"
     parts.mkdir(exist_ok=True)
@@ -324,7 +364,8 @@ def build_dataset(source_dir: str | os.PathLike, out_dir: str | os.PathLike, opt
     bar.close()
     fit_seconds = time.perf_counter() - t_fit
 
-    split = assign_split([s.rel for s in specs], opts.seed, opts.test_fraction)
+    groups = assign_split(sorted({s.split_id for s in specs}), opts.seed, opts.test_fraction)
+    split = {s.rel: groups[s.split_id] for s in specs}
     meta = _assemble(out_dir, specs, done, split, opts, db, fp)
     meta["timing"] = {"total_s": round(time.perf_counter() - t_start, 2), "fit_s": round(fit_seconds, 2),
                       "clips_processed": len(todo), "clips_skipped_done": skipped,
@@ -375,7 +416,7 @@ def _assemble(out_dir: Path, specs, done, split, opts: BuildOptions, db: PatchDB
             with np.load(out_dir / "parts" / f"{clip_key(s.rel)}.npz", allow_pickle=False) as z:
                 local = z["texts"].tolist()
                 remap = np.array([tpos[t] for t in local], dtype=np.int32) if local else np.zeros(0, np.int32)
-                part = {k: z[k] for k in ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch")}
+                part = {k: z[k] for k in ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch", "boxes")}
             w = len(part["root_pos"])
             part["text_ids"] = remap[part["text_ids"]].astype(np.int32)
             part["source_ids"] = np.full(w, spos[s.rel], dtype=np.int32)
@@ -399,16 +440,18 @@ def _assemble(out_dir: Path, specs, done, split, opts: BuildOptions, db: PatchDB
         counts[name] = {"windows": n_win, "shards": n_shards, "clips": len(clips_in),
                         "frames": int(sum(done[s.rel].get("frames", 0) for s in clips_in)),
                         "class_minutes": {c: round(v, 4) for c, v in sorted(minutes.items())}}
-    errs_b = [done[s.rel]["fit_err_before_cm"] for s in ok]
-    errs_a = [done[s.rel]["fit_err_after_cm"] for s in ok]
+    errs_b = [done[s.rel]["fit_err_before_cm"] for s in ok if done[s.rel].get("fit_err_before_cm") is not None]
+    errs_a = [done[s.rel]["fit_err_after_cm"] for s in ok if done[s.rel].get("fit_err_after_cm") is not None]
     used = sorted({s.dataset for s in specs})
-    clips_meta = {s.rel: {"split": split[s.rel], "dataset": s.dataset,
-                          **{k: done.get(s.rel, {}).get(k) for k in ("frames", "windows", "segments", "class_frames",
+    clips_meta = {s.rel: {"split": split[s.rel], "dataset": s.dataset, "source": s.source, "style": s.style,
+                          **{k: done.get(s.rel, {}).get(k) for k in ("frames", "windows", "segments", "floor_segments",
+                                                                     "objects", "class_frames", "class_windows",
                                                                      "fit_err_before_cm", "fit_err_after_cm",
                                                                      "coverage", "error", "skipped", "seconds")}}
                   for s in specs}
     return {
         "format_version": FORMAT_VERSION,
+        "distinct_texts": int(len(texts)),
         "fps": FPS, "window": WINDOW, "seed_frames": SEED_FRAMES, "segment": SEGMENT,
         "segment_stride": opts.segment_stride, "window_starts": list(opts.window_starts),
         "classes": list(L.LABELS), "counts": counts,

@@ -18,7 +18,12 @@ key               shape / dtype       meaning
 ``patch_cell``    () f4               metres per pixel (5.4 / 128)
 ``source_ids``    (W,) i4             index into ``sources``
 ``sources``       (S,) str            source clip (path relative to the data root)
+``boxes``         (W, 16, 8) f4       boxes the window uses (``data.objects``: seat, backrest,
+                                      lie, obstacle, step), patch frame; zero rows unused
 ================  ==================  ======================================================
+
+``boxes`` is new in format 2; readers fill it with zeros for shards of older builds
+(``OPTIONAL_KEYS``), so a format-1 dataset still trains.
 
 Patch pixel (i, j) has its centre at x = (j - 63.5) * cell, y = (i - 63.5) * cell (the patch is
 centred on the xy origin; rows run along +Y, columns along +X).
@@ -37,7 +42,7 @@ import numpy as np
 
 from scenic_usd.errors import InputError
 
-__all__ = ["WINDOW", "SEED_FRAMES", "FPS", "SHARD_KEYS", "write_shard", "read_shard", "load_split",
+__all__ = ["WINDOW", "SEED_FRAMES", "FPS", "SHARD_KEYS", "OPTIONAL_KEYS", "write_shard", "read_shard", "load_split",
            "shard_paths", "check_shard"]
 
 WINDOW = 40
@@ -55,7 +60,9 @@ SHARD_KEYS: dict[str, tuple[str, str]] = {
     "patch_cell": ("float32", ""),
     "source_ids": ("int32", "W"),
     "sources": ("str", "S"),
+    "boxes": ("float32", "W,16,8"),
 }
+OPTIONAL_KEYS = ("boxes",)  # absent from format-1 shards; read as zeros
 _VOCAB = ("texts", "classes", "sources", "patch_cell")
 
 
@@ -120,6 +127,10 @@ def read_shard(path: str | os.PathLike, mmap: bool = True) -> dict[str, np.ndarr
                 with np.load(p, allow_pickle=False) as z:
                     m = z[k]
             out[k] = m
+    if "boxes" not in out and "root_pos" in out:
+        from scenic_usd.data.objects import MAX_BOXES
+
+        out["boxes"] = np.zeros((len(out["root_pos"]), MAX_BOXES, 8), np.float32)
     return out
 
 

@@ -24,9 +24,11 @@ are repeated (``tile_loop``) until they are.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,7 +36,7 @@ import numpy as np
 
 from scenic_usd.errors import InputError
 
-__all__ = ["ClipSpec", "DATASETS", "discover_clips", "load_clip", "tile_loop", "clip_key"]
+__all__ = ["ClipSpec", "DATASETS", "SOURCES", "discover_clips", "load_clip", "tile_loop", "clip_key"]
 
 DATASETS = {
     "pfnn": {
@@ -56,12 +58,41 @@ DATASETS = {
         "provenance": "clips/ folder of the source directory",
         "commercial_use": None,
     },
+    "bandai": {
+        "licence": "CC BY-NC 4.0 (Bandai Namco Research Inc.; non-commercial, derivatives allowed, attribution: "
+                   "Kobayashi et al., Motion Capture Dataset for Practical Use of AI-based Motion Editing and "
+                   "Stylization, arXiv 2306.08861)",
+        "provenance": "BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset @ 74ead3ba1ae4 (dataset 1 complete, "
+                      "1137 of 2902 dataset-2 files)",
+        "commercial_use": False,
+    },
+    "lafan1": {
+        "licence": "CC BY-NC-ND 4.0 (Ubisoft La Forge; non-commercial, no modified copies may be shared; cite Harvey "
+                   "et al., Robust Motion In-Betweening, SIGGRAPH 2020)",
+        "provenance": "20 LAFAN1 BVH files from HighTorque-Robotics/Mini-Pi-Plus_BeyondMimic @ 07630fd11c13 "
+                      "(licence: ubisoft/ubisoft-laforge-animation-dataset @ 94084601bacd)",
+        "commercial_use": False,
+    },
+    "samp": {
+        "licence": "SAMP licence (Hassan et al., ICCV 2021): non-commercial research only, NO redistribution of the "
+                   "data or data derived from it",
+        "provenance": "mohamedhassanmus/SAMP @ ecca0c988c11 Unity MotionData assets, converted to AMASS-style npz "
+                      "(samp/README.md)",
+        "commercial_use": False,
+        "redistributable": False,
+    },
+    "quaternius": {
+        "licence": "CC0 1.0 (Quaternius Universal Animation Library, as re-exported by Mesh2Motion)",
+        "provenance": "Mesh2Motion/mesh2motion-app @ 84752f68dd4a static/animations/human-base-animations.glb",
+        "commercial_use": True,
+    },
     "cmu": {
         "licence": "CMU Graphics Lab Motion Capture Database: free for research and commercial use "
                    "(mocap.cs.cmu.edu; acknowledge 'The data used in this project was obtained from mocap.cs.cmu.edu. "
                    "The database was created with funding from NSF EIA-0196217.')",
         "provenance": "yuki-koyama/bvh11 @ c9072174fe89, chrystianosaraujo/motion-viewer @ 6d7ca60c300f, "
-                      "Przestr/motion-capture @ c200c31036a2 (cgspeed / amc2bvh conversions)",
+                      "Przestr/motion-capture @ c200c31036a2 (cgspeed / amc2bvh conversions; cmu_more/ from the "
+                      "last two)",
         "commercial_use": True,
     },
 }
@@ -69,64 +100,172 @@ DATASETS = {
 
 @dataclass(frozen=True)
 class ClipSpec:
-    rel: str  # posix path relative to the data root: the clip's id
+    rel: str  # posix path relative to the data root (+ "#variant" for derived clips): the clip's id
     path: str
-    kind: str  # "bvh" or "deepmimic"
-    dataset: str  # "pfnn", "cmu", "terrainrlsim"
+    kind: str  # "bvh", "deepmimic", "clip", "gltf", "samp" or "stairs"
+    dataset: str  # a DATASETS key
     gait: str | None = None  # PFNN .gait labels
     drop_first: int = 0  # source frames to drop (added T-pose)
+    source: str = ""  # the sources/--skip-source group ("pfnn", "bandai", "stairs", ...)
+    variant: str = ""  # glTF animation name; stairs "up"/"down"
+    style: str = ""  # canonical style (Bandai, Michael Jackson, zombie), "" when none
+    split_key: str = ""  # clips with one key share a split (a stairs clip follows its walk)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def split_id(self) -> str:
+        return self.split_key or self.rel
+
 
 def clip_key(rel: str) -> str:
     """A file-name-safe id for a clip (its relative path with separators replaced)."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "__", rel.rsplit(".", 1)[0])
+    stem = rel
+    for suffix in (".gz", ".bvh", ".txt", ".npz", ".glb"):
+        stem = stem[: -len(suffix)] if stem.lower().endswith(suffix) else stem
+    return re.sub(r"[^A-Za-z0-9_.-]+", "__", stem.replace("#", "__"))
 
 
 def _twin_exists(p: Path, pattern: str) -> bool:
-    m = re.search(pattern, p.stem)
+    m = re.search(pattern, p.name.split(".")[0])
     if not m:
         return False
-    twin = p.stem[: m.start()] + p.stem[m.end():]
-    return (p.parent / (twin + p.suffix)).exists()
+    stem = p.name.split(".")[0]
+    twin = stem[: m.start()] + stem[m.end():]
+    return (p.parent / (twin + p.name[len(stem):])).exists()
 
 
-def discover_clips(source_dir: str | os.PathLike, include_mirrors: bool = False) -> list[ClipSpec]:
-    """All usable clips under ``source_dir`` (sorted by relative path); InputError when none."""
+def _bvhs(folder: Path, recursive: bool = True) -> list[Path]:
+    """``*.bvh`` and ``*.bvh.gz`` below ``folder``, sorted."""
+    g = folder.rglob if recursive else folder.glob
+    return sorted([*g("*.bvh"), *g("*.bvh.gz")])
+
+
+def _style_of(rel: str) -> str:
+    from scenic_usd.motion.style_texts import bandai_fields
+
+    name = rel.rsplit("/", 1)[-1]
+    if name.startswith("dataset-"):
+        return bandai_fields(name)["style"]
+    if re.search(r"(^|/)131_0[123]", rel):
+        return "michael-jackson"
+    if "zombie" in name:
+        return "zombie"
+    return ""
+
+
+# --------------------------------------------------------------------------- sources
+# Each source is one small function from the data root to its clip specs; SOURCES names them
+# in build order, and ``--skip-source`` switches any of them off.
+
+
+def _pfnn(root: Path) -> list[dict]:
     from scenic_usd.motion.labels import find_pfnn_gait
 
+    out = []
+    for p in _bvhs(root / "pfnn" / "bvh", recursive=False):
+        if p.name.split(".")[0] == "rest":
+            continue
+        g = find_pfnn_gait(p)
+        out.append(dict(path=p, kind="bvh", dataset="pfnn", gait=None if g is None else str(g)))
+    return out
+
+
+def _cmu(root: Path) -> list[dict]:
+    out = []
+    for p in _bvhs(root / "cmu"):
+        if p.name.startswith("scaled_"):
+            continue
+        out.append(dict(path=p, kind="bvh", dataset="cmu", drop_first=1 if "chrystianosaraujo" in p.as_posix() else 0))
+    for p in _bvhs(root / "cmu_more", recursive=False):  # cgspeed 01_*: frame 0 is an added T-pose
+        out.append(dict(path=p, kind="bvh", dataset="cmu", drop_first=1 if p.name.startswith("01_") else 0))
+    return out
+
+
+def _terrainrlsim(root: Path) -> list[dict]:
+    out = [dict(path=p, kind="bvh", dataset="terrainrlsim") for p in _bvhs(root / "terrainrlsim" / "mocap_raw")]
+    for p in sorted((root / "terrainrlsim" / "motions").glob("*.txt")):
+        if not _twin_exists(p, r"_wrists?(?=$|_)"):
+            out.append(dict(path=p, kind="deepmimic", dataset="terrainrlsim"))
+    return out
+
+
+def _bandai(root: Path) -> list[dict]:
+    return [dict(path=p, kind="bvh", dataset="bandai") for p in _bvhs(root / "bandai" / "dataset")]
+
+
+def _lafan1(root: Path) -> list[dict]:
+    return [dict(path=p, kind="bvh", dataset="lafan1") for p in _bvhs(root / "lafan1", recursive=False)]
+
+
+def _samp(root: Path) -> list[dict]:
+    return [dict(path=p, kind="samp", dataset="samp") for p in sorted((root / "samp").glob("*.npz"))]
+
+
+def _quaternius(root: Path) -> list[dict]:
+    files = sorted((root / "quaternius_ual").glob("*.gl[bt]*"))
+    if not files:
+        return []
+    from scenic_usd.motion.gltf import animation_names
+
+    out = []
+    for p in files:
+        for name in animation_names(p, moving_only=True):
+            out.append(dict(path=p, kind="gltf", dataset="quaternius", variant=name))
+    return out
+
+
+STAIRS_WALKS = r"bandai/.*/dataset-\d_walk_[a-z-]+_\d{3}\.bvh"  # straight walks in every style
+
+
+def _stairs(root: Path) -> list[dict]:
+    """One stair clip per straight Bandai walk, up or down by the walk's hash (``data.stairs``)."""
+    out = []
+    for p in _bvhs(root / "bandai" / "dataset"):
+        rel = p.relative_to(root).as_posix()
+        if re.search(STAIRS_WALKS, rel):
+            direction = "up" if zlib.crc32(rel.encode()) % 2 == 0 else "down"
+            out.append(dict(path=p, kind="stairs", dataset="bandai", variant=direction, split_key=rel))
+    return out
+
+
+def _custom(root: Path) -> list[dict]:
+    return [dict(path=p, kind="clip", dataset="custom") for p in sorted((root / "clips").rglob("*.npz"))]
+
+
+SOURCES = {"pfnn": _pfnn, "cmu": _cmu, "terrainrlsim": _terrainrlsim, "bandai": _bandai, "lafan1": _lafan1,
+           "samp": _samp, "quaternius": _quaternius, "stairs": _stairs, "custom": _custom}
+
+
+def discover_clips(source_dir: str | os.PathLike, include_mirrors: bool = False,
+                   skip: tuple[str, ...] | list[str] = ()) -> list[ClipSpec]:
+    """All usable clips under ``source_dir`` (sorted by id); InputError when none.
+
+    ``skip``: ``SOURCES`` names to leave out.
+    """
     root = Path(source_dir)
     if not root.is_dir():
         raise InputError(root, "source directory does not exist")
+    unknown = sorted(set(skip) - set(SOURCES))
+    if unknown:
+        raise InputError("--skip-source", f"unknown source(s) {', '.join(unknown)}; known: {', '.join(SOURCES)}")
     specs: list[ClipSpec] = []
-
-    def add(p: Path, kind: str, dataset: str, **kw):
-        if not include_mirrors and _twin_exists(p, r"_mirror"):
-            return
-        specs.append(ClipSpec(p.relative_to(root).as_posix(), str(p), kind, dataset, **kw))
-
-    for p in sorted((root / "pfnn" / "bvh").glob("*.bvh")):
-        if p.stem == "rest":
+    for name, find in SOURCES.items():
+        if name in skip:
             continue
-        g = find_pfnn_gait(p)
-        add(p, "bvh", "pfnn", gait=None if g is None else str(g))
-    for p in sorted((root / "cmu").rglob("*.bvh")):
-        if p.name.startswith("scaled_"):
-            continue
-        add(p, "bvh", "cmu", drop_first=1 if "chrystianosaraujo" in p.as_posix() else 0)
-    for p in sorted((root / "terrainrlsim" / "mocap_raw").rglob("*.bvh")):
-        add(p, "bvh", "terrainrlsim")
-    for p in sorted((root / "terrainrlsim" / "motions").glob("*.txt")):
-        if _twin_exists(p, r"_wrists?(?=$|_)"):
-            continue
-        add(p, "deepmimic", "terrainrlsim")
-    for p in sorted((root / "clips").rglob("*.npz")):
-        add(p, "clip", "custom")
+        for d in find(root):
+            p = Path(d.pop("path"))
+            if not include_mirrors and _twin_exists(p, r"_mirror"):
+                continue
+            rel = p.relative_to(root).as_posix()
+            if d.get("variant"):
+                rel = f"{rel}#{d['variant']}"
+            style = _style_of(rel) if d["kind"] != "stairs" else _style_of(p.name)
+            specs.append(ClipSpec(rel, str(p), source=name, style=style, **d))
     if not specs:
-        raise InputError(root, "no motion clips found (expected pfnn/bvh, cmu, terrainrlsim/mocap_raw, "
-                               "terrainrlsim/motions or clips/*.npz below it)")
+        raise InputError(root, "no motion clips found (expected pfnn/bvh, cmu, terrainrlsim, bandai, lafan1, samp, "
+                               "quaternius_ual or clips/*.npz below it)")
     specs.sort(key=lambda s: s.rel)
     return specs
 
@@ -191,36 +330,118 @@ def _repeat_offset(pos: np.ndarray, k: int, dyaw: float, p0: np.ndarray) -> np.n
 def load_clip(spec: ClipSpec, fps: float = 30.0, min_frames: int = 60):
     """The clip as a retargeted SMPL22 ``MotionClip`` at ``fps`` with labels, texts and contacts.
 
-    Returns (clip, info dict). Looping DeepMimic clips shorter than ``min_frames`` are tiled.
+    Returns (clip, info dict). Looping DeepMimic and glTF clips shorter than ``min_frames`` are
+    tiled. ``clip.meta["terrain"]`` says how the build gives it ground: "fit" (patch database
+    search) or "floor" (the flat floor at z = 0 plus the terrain boxes of ``meta["objects"]``,
+    a list of ``data.objects.ObjectTrack`` dicts in the clip's frame).
     """
-    from scenic_usd.motion.labels import clip_labels
-    from scenic_usd.motion.retarget import retarget
-
     if spec.kind == "clip":
         return _load_ready_clip(spec, fps)
-    if spec.kind == "bvh":
+    loader = _LOADERS.get(spec.kind)
+    if loader is None:
+        raise InputError(spec.path, f"unknown clip kind {spec.kind!r}")
+    clip, info = loader(spec, fps, min_frames)
+    clip.name = clip.source = spec.rel
+    clip.meta.setdefault("terrain", "fit")
+    clip.meta.setdefault("objects", [])
+    if spec.style:
+        clip.meta["style"] = spec.style
+    info.setdefault("frames", clip.num_frames)
+    return clip, info
+
+
+def _retarget_source(spec: ClipSpec, fps: float):
+    """BVH / DeepMimic -> retargeted clip at ``fps`` (the added T-pose frame dropped)."""
+    from scenic_usd.motion.retarget import retarget
+
+    if spec.kind in ("bvh", "stairs"):
         from scenic_usd.motion.bvh import load_bvh
 
         src = load_bvh(spec.path)
-    elif spec.kind == "deepmimic":
+    else:
         from scenic_usd.motion.deepmimic import load_deepmimic
 
         src = load_deepmimic(spec.path)
-    else:
-        raise InputError(spec.path, f"unknown clip kind {spec.kind!r}")
     src_fps = float(src.fps)
     if spec.drop_first and src.num_frames > spec.drop_first + 1:
         src = src.slice(spec.drop_first, src.num_frames)
     clip, report = retarget(src, fps=fps)
-    clip.name = spec.rel
-    clip.source = spec.rel
-    labels, texts = clip_labels(spec.rel, clip, spec.gait, src_fps)
-    clip.labels, clip.texts = labels, texts
-    info = {"retarget": report.summary(), "frames": clip.num_frames, "src_fps": src_fps}
+    return src, clip, {"retarget": report.summary(), "src_fps": src_fps}
+
+
+def _load_mocap(spec: ClipSpec, fps: float, min_frames: int):
+    from scenic_usd.motion.labels import clip_labels
+
+    src, clip, info = _retarget_source(spec, fps)
+    if spec.dataset == "lafan1":
+        return _lafan1_clip(spec, clip, info)
+    clip.labels, clip.texts = clip_labels(spec.rel, clip, spec.gait, info["src_fps"])
     if spec.kind == "deepmimic" and bool(src.meta.get("loop")) and clip.num_frames < min_frames:
         clip = tile_loop(clip, min_frames)
         info["tiled_to"] = clip.num_frames
     return clip, info
+
+
+def _lafan1_clip(spec: ClipSpec, clip, info):
+    """LAFAN1: per-frame labels from the motion; obstacle clips keep the boxes they climb."""
+    from scenic_usd.data import obstacles
+
+    family = re.sub(r"\d*_subject\d+$", "", Path(spec.path).name.split(".")[0])
+    clip, floor = obstacles.on_floor(clip)
+    tracks = obstacles.fit_obstacles(clip) if family == "obstacles" else []
+    clip.labels, clip.texts = obstacles.lafan_frame_labels(clip, family, tracks, seed=spec.rel)
+    clip.meta["objects"] = [t.to_dict() for t in tracks]
+    # only the obstacle course is walked on uneven ground; the floor clips crawl, lie and fall on it
+    clip.meta["terrain"] = "fit" if family in ("obstacles", "walk") else "floor"
+    info.update(family=family, floor_shift_m=floor, obstacles=len(tracks))
+    return clip, info
+
+
+def _load_samp(spec: ClipSpec, fps: float, min_frames: int):
+    from scenic_usd.data import interaction
+
+    clip, tracks, info = interaction.samp_clip(spec.path, seed=spec.rel)
+    if abs(clip.fps - fps) > 1e-9:
+        clip = clip.resample(fps)
+    clip.meta["objects"] = [t.to_dict() for t in tracks]
+    clip.meta["terrain"] = "floor"  # the capture room's floor; the seat is an object, not terrain
+    return clip, info
+
+
+@functools.lru_cache(maxsize=2)
+def _gltf_clips(path: str, fps: float, min_frames: int) -> dict:
+    from scenic_usd.motion.gltf import gltf_clips
+
+    return {c.meta.get("animation", c.name): c for c in gltf_clips(path, fps=fps, min_seconds=min_frames / fps)}
+
+
+def _load_gltf(spec: ClipSpec, fps: float, min_frames: int):
+    from scenic_usd.motion.labels import clip_labels
+
+    clips = _gltf_clips(spec.path, fps, min_frames)
+    if spec.variant not in clips:
+        raise InputError(spec.path, f"no moving animation named {spec.variant!r}")
+    clip = clips[spec.variant].copy()
+    clip.labels, clip.texts = clip_labels(spec.rel, clip)
+    clip.meta["terrain"] = "floor"
+    return clip, {"animation": spec.variant}
+
+
+def _load_stairs(spec: ClipSpec, fps: float, min_frames: int):
+    """A straight walk warped onto a flight of stairs (``data.stairs``), up or down."""
+    from scenic_usd.data import stairs
+
+    _, walk, info = _retarget_source(spec, fps)
+    rng = np.random.default_rng(zlib.crc32(spec.rel.encode()))
+    clip, boxes, winfo = stairs.stairs_clip(walk, rng, spec.variant, style=spec.style)
+    clip.meta["objects"] = [{"box": b.to_dict(), "start": 0, "end": clip.num_frames} for b in boxes]
+    clip.meta["terrain"] = "floor"
+    info.update(winfo)
+    return clip, info
+
+
+_LOADERS = {"bvh": _load_mocap, "deepmimic": _load_mocap, "samp": _load_samp, "gltf": _load_gltf,
+            "stairs": _load_stairs}
 
 
 def _load_ready_clip(spec: ClipSpec, fps: float):

@@ -1,12 +1,20 @@
 """BVH (Biovision hierarchy) reader for any skeleton.
 
-What is supported: one ``ROOT`` with nested ``JOINT`` / ``End Site`` blocks (a joint may hold
+Files may be gzip-compressed (``.bvh.gz``, detected from the magic bytes); line ends may be
+LF or CRLF (LAFAN1). What is supported: one ``ROOT`` with nested ``JOINT`` / ``End Site`` blocks (a joint may hold
 both), ``OFFSET``, ``CHANNELS n ...`` with any mix and order of ``X/Y/Z position`` and
 ``X/Y/Z rotation`` per joint (0 channels = a fixed joint), ``MOTION``, ``Frames:`` and
 ``Frame Time:``. Rotation channels are intrinsic Euler angles in degrees in the listed order,
 so ``Zrotation Xrotation Yrotation`` is ``R = Rz @ Rx @ Ry`` (``euler_to_matrix(.., "ZXY")``).
 A joint with position channels takes them as its translation (the root: its world position);
 its ``OFFSET`` is then ignored, as most readers do (Holden's ``BVH.py``, Blender).
+
+A *pass-through root* is folded into its child (``fold_pass_through_root``): when the ROOT
+has a single child joint, no End Site, and that child has position channels of its own, the
+child carries the trajectory (Bandai Namco's ``joint_Root`` above ``Hips``, 6 channels on
+every joint). The child becomes the root with the composed transform
+``R = R_root R_child``, ``t = t_root + R_root t_child``, so nothing moves, and a skeleton map
+names the same joints as for a file without the extra root.
 
 Every malformed file raises ``InputError(path, problem)``: unbalanced braces, unknown
 keywords, wrong channel counts per frame, non-numeric values, fewer frames than declared.
@@ -24,6 +32,10 @@ files                                                   scale (m)   why
 ``cmu/chrystianosaraujo_motion-viewer/*``               0.056444    CMU units
 ``cmu/Przestr_motion-capture/13_*``                     0.01        Daz/Poser export, cm (thigh 45)
 ``cmu/Przestr_motion-capture/16_*``                     0.056444    raw amc2bvh, CMU units
+``cmu_more/01_*``                                       0.056444    cgspeed MotionBuilder, CMU units
+``cmu_more/13_*``, ``cmu_more/14_*``                    0.01        Daz/Poser export, cm
+``bandai/**/dataset-N_*``                               0.01        cm (hips 90.8 above the floor)
+``lafan1/*``                                            0.01        cm (thigh 43.5, hips 87-93)
 ``terrainrlsim/mocap_raw/run1/Male1_*``                 0.01        cm (thigh 44.7, root 72-100)
 ``terrainrlsim/mocap_raw/{walk,run0,run_circle}/*``     0.0254      inches: offsets 3.937 = 10 cm,
                                                                     2.95275 = 7.5 cm; thigh 15.7 in
@@ -56,6 +68,7 @@ import numpy as np
 
 from scenic_usd.body.rotations import euler_to_matrix
 from scenic_usd.errors import InputError
+from scenic_usd.io.compressed import read_text, strip_gz
 from scenic_usd.motion.source import SourceMotion
 
 __all__ = ["BVHFile", "parse_bvh", "load_bvh", "bvh_to_source", "write_bvh", "UNIT_SCALES", "CMU_UNIT",
@@ -71,8 +84,12 @@ UNIT_SCALES: tuple[tuple[str, float], ...] = (
     (r"cmu/chrystianosaraujo_motion-viewer/[^/]*\.bvh$", CMU_UNIT),
     (r"cmu/Przestr_motion-capture/13_[^/]*\.bvh$", 0.01),
     (r"cmu/Przestr_motion-capture/16_[^/]*\.bvh$", CMU_UNIT),
+    (r"cmu_more/01_[^/]*\.bvh$", CMU_UNIT),
+    (r"cmu_more/1[34]_[^/]*\.bvh$", 0.01),
     (r"terrainrlsim/mocap_raw/run1/Male1_[^/]*\.bvh$", 0.01),
     (r"terrainrlsim/mocap_raw/(walk|run0|run_circle)/[^/]*\.bvh$", 0.0254),
+    (r"bandai/.*/dataset-\d_[^/]*\.bvh$", 0.01),
+    (r"lafan1/[^/]*\.bvh$", 0.01),
 )
 _CANDIDATE_UNITS = {"m": 1.0, "cm": 0.01, "inch": 0.0254, "CMU unit": CMU_UNIT, "mm": 0.001}
 
@@ -156,10 +173,7 @@ def parse_bvh(path: str | os.PathLike | None = None, text: str | None = None) ->
     """Parse a BVH file (or ``text``, named ``path`` in errors) without converting anything."""
     where = os.fspath(path) if path is not None else "<string>"
     if text is None:
-        try:
-            text = Path(where).read_text(encoding="utf-8", errors="replace")
-        except OSError as e:
-            raise InputError(where, f"cannot read BVH: {e.strerror or e}") from None
+        text = read_text(where, "BVH")  # plain or gzip-compressed (.bvh.gz)
     lines = text.splitlines()
     n = len(lines)
     i = 0
@@ -350,8 +364,8 @@ def _parse_numbers(text: str, count: int) -> np.ndarray | None:
 
 
 def unit_scale_for(path: str | os.PathLike) -> float | None:
-    """The documented metres-per-unit of a file from ``UNIT_SCALES``, or None."""
-    p = Path(path).as_posix()
+    """The documented metres-per-unit of a file from ``UNIT_SCALES``, or None (``.gz`` ignored)."""
+    p = strip_gz(Path(path).as_posix())
     for pattern, scale in UNIT_SCALES:
         if re.search(pattern, p):
             return scale
@@ -371,6 +385,21 @@ def _auto_scale(bvh: BVHFile) -> tuple[float, str]:
         raise InputError(bvh.path, "all offsets are zero: cannot infer the unit (pass scale=)")
     name, scale = min(_CANDIDATE_UNITS.items(), key=lambda kv: abs(np.log(reach * kv[1] / 0.9)))
     return scale, f"auto: longest rest chain {reach:.4g} units -> {reach * scale:.3f} m with unit {name}"
+
+
+def _pass_through_root(bvh: BVHFile, has_pos: list[bool]) -> bool:
+    """True when the ROOT only carries its single child, which has position channels itself."""
+    kids = [j for j, p in enumerate(bvh.parents) if p == 0]
+    return len(kids) == 1 and has_pos[kids[0]] and not any(p == 0 for p, _ in bvh.end_sites)
+
+
+def _fold_root(rot: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local transforms (T, J, ...) without joint 0, whose only child (joint 1) takes R0 R1 and t0 + R0 t1."""
+    r0, t0 = rot[:, 0], trans[:, 0]
+    rot, trans = rot[:, 1:].copy(), trans[:, 1:].copy()
+    trans[:, 0] = t0 + np.einsum("tij,tj->ti", r0, trans[:, 0])
+    rot[:, 0] = r0 @ rot[:, 0]
+    return rot, trans
 
 
 def bvh_to_source(
@@ -415,31 +444,42 @@ def bvh_to_source(
         fps_val = float(fps)
         meta["fps_reason"] = "given"
     rot, trans = bvh.local_transforms()
+    names, parents, file_offsets, end_sites = bvh.names, bvh.parents, bvh.offsets, bvh.end_sites
+    has_pos = [any(ch.endswith("position") for ch in chans) for chans in bvh.channels]
+    if _pass_through_root(bvh, has_pos):
+        meta["folded_root"] = names[0]
+        rot, trans = _fold_root(rot, trans)
+        names, file_offsets = names[1:], file_offsets[1:]
+        parents = (-1,) + tuple(p - 1 for p in parents[2:])
+        end_sites = [(p - 1, off) for p, off in end_sites]
+        has_pos = has_pos[1:]
     # v_int = C v_file; R_int = C R C^T; lengths times s.
     rot = c @ rot @ c.T
     trans = np.einsum("ij,tkj->tki", c, trans) * s
-    offsets = (bvh.offsets @ c.T) * s
-    has_pos = [any(ch.endswith("position") for ch in chans) for chans in bvh.channels]
-    if any(has_pos[1:]):
-        meta["warnings"].append("non-root joints with position channels: their per-frame translation is not kept")
+    offsets = (file_offsets @ c.T) * s
+    moving = [j for j in range(1, len(names)) if has_pos[j]
+              and np.abs(trans[:, j] - offsets[j]).max() > 1e-3 * max(np.linalg.norm(offsets[j]), 1e-3)]
+    if moving:
+        meta["warnings"].append(f"{len(moving)} non-root joints with position channels that differ from their "
+                                "OFFSET: their per-frame translation is not kept")
     root_pos = trans[:, 0] if has_pos[0] else np.broadcast_to(offsets[0], (bvh.num_frames, 3)).copy()
     sites: dict[str, tuple[int, np.ndarray]] = {}
-    for p, off in bvh.end_sites:
-        base = f"{bvh.names[p]}_end"
+    for p, off in end_sites:
+        base = f"{names[p]}_end"
         key, k = base, 1
-        while key in sites or key in bvh.names:
+        while key in sites or key in names:
             k += 1
             key = f"{base}{k}"
         sites[key] = (p, c @ off * s)
     return SourceMotion(
-        names=bvh.names,
-        parents=bvh.parents,
+        names=names,
+        parents=parents,
         offsets=offsets,
         root_pos=root_pos,
         local_rot=rot,
         fps=fps_val,
         sites=sites,
-        name=Path(where).stem,
+        name=Path(strip_gz(where)).stem,
         source=where,
         meta=meta,
     )

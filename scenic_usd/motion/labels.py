@@ -1,13 +1,15 @@
 """Action labels and texts: PFNN per-frame gaits, clip-name labels, the paper's ten classes.
 
-Classes (SCENIC): stand, walk, run, crouch, climb, jump, hop, balance, zombie, push.
+Classes: SCENIC's ten (stand, walk, run, crouch, climb, jump, hop, balance, zombie, push) and
+what the larger data adds: sit and lie (SAMP), crawl (LAFAN1 ground clips, PFNN's crawl gait),
+turn and wave (Bandai Namco contents).
 
 PFNN ``.gait`` files (data README, ``pfnn/labels``): one row per 120 fps BVH frame, 8 columns
 ``stand, walk, jog, run, crouch, jump, crawl, unknown``; the first 7 sum to 1 and cross-fade
 between key labels, column 8 is an independent 0/1 flag (``scol``/``ecol`` spans). Most are
 stored gzip-compressed (``.gait.gz``). A frame's class is the argmax of the first 7 columns,
-mapped by ``PFNN_TO_CLASS`` (jog and run -> run, crouch and crawl -> crouch, as PFNN's own
-``generate_database.py`` merges them); the flag column is kept apart. PFNN's only balance-beam
+mapped by ``PFNN_TO_CLASS`` (jog and run -> run, as PFNN's own ``generate_database.py`` merges
+them; crawl is its own class since LAFAN1 gives it real data); the flag column is kept apart. PFNN's only balance-beam
 clip (``WalkingUpSteps06_000``, terrain type "beam") has its walking frames relabelled
 ``balance`` (``beam_as_balance``).
 
@@ -41,7 +43,6 @@ the same texts; ``MotionClip.mirror`` swaps left/right in them.
 
 from __future__ import annotations
 
-import gzip
 import os
 import re
 import zlib
@@ -50,12 +51,14 @@ from pathlib import Path
 import numpy as np
 
 from scenic_usd.errors import InputError
+from scenic_usd.io.compressed import read_bytes
 
 __all__ = ["CLASSES", "OTHER", "LABELS", "OTHER_TEXT", "STAND_SPEED", "CLIP_DESCRIPTIONS", "PFNN_GAIT_COLUMNS", "PFNN_TO_CLASS", "CLIP_RULES", "COVERAGE", "MISSING_CLASSES", "PHRASES",
            "read_pfnn_gait", "pfnn_frame_labels", "find_pfnn_gait", "clip_label", "text_for", "frame_texts",
            "label_segments", "coverage_seconds", "clip_description", "clip_labels", "stand_frames"]
 
-CLASSES = ("stand", "walk", "run", "crouch", "climb", "jump", "hop", "balance", "zombie", "push")
+CLASSES = ("stand", "walk", "run", "crouch", "climb", "jump", "hop", "balance", "zombie", "push",
+           "sit", "lie", "crawl", "turn", "wave")
 OTHER = "other"  # motion outside the ten (flips, cartwheels, dances, kicks, ...); keeps its description
 LABELS = CLASSES + (OTHER,)  # the dataset vocabulary (ids stable across builds)
 OTHER_TEXT = "a person moves"  # an "other" clip without a description
@@ -63,7 +66,7 @@ STAND_SPEED = 0.15  # m/s, smoothed horizontal pelvis speed below which walk/run
 _LOCOMOTION = {"walk", "run"}
 PFNN_GAIT_COLUMNS = ("stand", "walk", "jog", "run", "crouch", "jump", "crawl", "unknown")
 PFNN_TO_CLASS = {"stand": "stand", "walk": "walk", "jog": "run", "run": "run", "crouch": "crouch",
-                 "jump": "jump", "crawl": "crouch"}
+                 "jump": "jump", "crawl": "crawl"}
 PFNN_BEAM_CLIPS = ("WalkingUpSteps06_000",)  # generate_database.py terrain type "beam"
 
 # (regex on the file stem, class or None) -- first match wins. None = a motion outside the ten.
@@ -75,7 +78,8 @@ CLIP_RULES: tuple[tuple[str, str | None], ...] = (
     (r"(^|_)hop|^131_03$", "hop"),
     (r"flip|cartwheel|roll|spin|dance|kick|punch|jab|pitch|getup|helicopter", None),
     (r"jump|^13_\d+$|^16_\d+$|^02_04$", "jump"),
-    (r"crouch|crawl|sneak", "crouch"),
+    (r"crawl", "crawl"),
+    (r"crouch|sneak", "crouch"),
     (r"run|jog", "run"),
     (r"walk|^03_\d+$|^131_0[12]$", "walk"),
     (r"stand|idle", "stand"),
@@ -97,7 +101,10 @@ CLIP_DESCRIPTIONS: tuple[tuple[str, str, str], ...] = (
     (r"Jogging", "run", "a person jogs in a circle"),
     (r"zombie_walk", "zombie", "a person walks like a zombie"),
     (r"balance_beam", "balance", "a person walks along a balance beam"),
-    (r"crawl", "crouch", "a person crawls on all fours"),
+    (r"crawl", "crawl", "a person crawls on all fours"),
+    (r"cmu_more/01_01", "jump", "a person does forward jumps on a playground and turns around"),
+    (r"cmu_more/01_(0[2-9]|1[0-4])", "climb", "a person climbs on playground equipment"),
+    (r"cmu_more/1[34]_", "jump", "a person jumps up to grab something"),
     (r"baseball_pitch", OTHER, "a person pitches a baseball"),
     (r"backflip", OTHER, "a person does a backflip"),
     (r"frontflip", OTHER, "a person does a front flip"),
@@ -124,11 +131,21 @@ COVERAGE: dict[str, dict[str, str]] = {
     "cmu (19 BVH)": {"walk": "03_*, 131_01/02 (MJ style)", "jump": "13_*, 16_*, 02_04", "hop": "131_03 (MJ style)",
                      "balance": "02_04 (jump, balance)"},
     "terrainrlsim/mocap_raw (14 BVH)": {"walk": "walk/*", "run": "run0, run1, run_circle"},
+    "cmu_more (17 BVH)": {"climb": "01_02-01_14 (playground)", "jump": "01_01, 13_10, 14_07, 14_08"},
+    "bandai (1311 BVH, 16 styles)": {"walk": "walk, walk-back/left/right", "run": "run, dash",
+                                     "turn": "walk-turn-left/right", "wave": "bye, byebye, wave-*-hand",
+                                     "stand": "before and after the walks"},
+    "lafan1 (20 BVH)": {"climb": "obstacles* (fitted boxes)", "crawl": "ground*", "lie": "ground*, fallAndGetUp*",
+                        "push": "push1, pushAndFall*", "crouch": "ground*", "walk": "walk4, obstacles*",
+                        "run": "obstacles*"},
+    "samp (78 npz)": {"sit": "armchair, chair, stools, sofa, table (fitted seats)", "lie": "lie_down_* (sofa)"},
+    "quaternius_ual (glTF)": {"crouch": "Crouch_* loops", "push": "Push_Loop", "sit": "Sitting_*"},
+    "stairs (warped Bandai walks)": {"climb": "up and down flights, every style"},
     "terrainrlsim/motions (83 DeepMimic)": {"stand": "stand_wrap (2 frames)", "walk": "walk*, mocap/*",
-                                            "run": "run*, jog_mirror", "crouch": "crawl_wrap",
+                                            "run": "run*, jog_mirror", "crawl": "crawl_wrap",
                                             "jump": "jump", "balance": "balance_beam*", "zombie": "zombie_walk_wrap"},
 }
-MISSING_CLASSES = ("climb", "push")  # no clip of /work/shared/data shows them (data README, "not here")
+MISSING_CLASSES: tuple[str, ...] = ()  # every class has data since the 2026-12-17 additions
 
 PHRASES: dict[str, tuple[str, ...]] = {
     "stand": ("a person stands still", "standing in place", "a person stands and waits", "someone stands idle",
@@ -152,6 +169,16 @@ PHRASES: dict[str, tuple[str, ...]] = {
                "a person does a zombie walk", "lurching forward like a zombie"),
     "push": ("a person pushes something", "pushing a heavy object forward", "someone pushes with both hands",
              "a person leans in and pushes", "pushing forward"),
+    "sit": ("a person sits down", "sitting down on a chair", "someone takes a seat", "a person is seated",
+            "a person sits and then stands up"),
+    "lie": ("a person lies down", "lying on the sofa", "someone lies down to rest", "a person is lying down",
+            "a person lies down and gets up again"),
+    "crawl": ("a person crawls on all fours", "crawling forward on hands and knees", "someone crawls along the floor",
+              "a person crawls low to the ground", "crawling on the floor"),
+    "turn": ("a person turns around", "walking and turning", "someone turns to the side", "a person walks in a curve",
+             "turning while walking"),
+    "wave": ("a person waves", "waving a hand", "someone waves hello", "a person waves goodbye",
+             "waving with one hand"),
 }
 
 
@@ -161,15 +188,7 @@ PHRASES: dict[str, tuple[str, ...]] = {
 def read_pfnn_gait(path: str | os.PathLike) -> np.ndarray:
     """A PFNN ``.gait`` / ``.gait.gz`` as a (T, 8) float array (columns ``PFNN_GAIT_COLUMNS``)."""
     where = os.fspath(path)
-    try:
-        raw = Path(where).read_bytes()
-    except OSError as e:
-        raise InputError(where, f"cannot read gait file: {e.strerror or e}") from None
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as e:
-            raise InputError(where, f"corrupt gzip ({e})") from None
+    raw = read_bytes(where, "gait file")
     try:
         vals = np.array(raw.split(), dtype=np.float64)
     except ValueError:
@@ -292,6 +311,22 @@ def stand_frames(root_pos: np.ndarray, fps: float, speed: float = STAND_SPEED, m
     return out
 
 
+def _described(rel_path: str, rng: np.random.Generator) -> tuple[str, str | None, str | None]:
+    """(label, text of the clip's own motion, text of its standing frames) from the path.
+
+    Bandai Namco files: content x style (``style_texts``); others: ``clip_description``.
+    """
+    from scenic_usd.motion import style_texts as st
+
+    name = Path(str(rel_path)).name
+    if re.match(r"dataset-\d_", name):
+        f = st.bandai_fields(name)
+        options, stand = st.style_texts(f["content"], f["style"]), st.stand_texts(f["style"])
+        return f["class"], options[int(rng.integers(len(options)))], stand[int(rng.integers(len(stand)))]
+    label, desc = clip_description(rel_path)
+    return label, desc, None
+
+
 def clip_labels(rel_path: str, clip, gait_path: str | os.PathLike | None = None, src_fps: float = 120.0
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame (labels, texts) numpy str arrays (labels in ``LABELS``) for a ``MotionClip``.
@@ -308,7 +343,7 @@ def clip_labels(rel_path: str, clip, gait_path: str | os.PathLike | None = None,
         rows = np.clip(np.rint(np.arange(t) / clip.fps * src_fps).astype(int), 0, len(gait) - 1)
         labels = pfnn_frame_labels(gait[rows], Path(rel_path).name).astype("<U16")
         return labels.astype(str), frame_texts(labels, rng)
-    label, desc = clip_description(rel_path)
+    label, desc, stand_desc = _described(rel_path, rng)
     labels = np.full(t, label, dtype="<U16")
     if label in _LOCOMOTION:
         labels[stand_frames(clip.root_pos, clip.fps)] = "stand"
@@ -316,6 +351,8 @@ def clip_labels(rel_path: str, clip, gait_path: str | os.PathLike | None = None,
     for a, b, lab in label_segments(labels):
         if lab == label and desc:
             texts[a:b] = desc
+        elif lab == "stand" and stand_desc:
+            texts[a:b] = stand_desc
         elif lab == OTHER:
             texts[a:b] = OTHER_TEXT
         else:

@@ -214,6 +214,71 @@ _DEEPMIMIC = _sided(
 _DEEPMIMIC20 = dict(_DEEPMIMIC, spine1="abdomen")
 _DEEPMIMIC20["left_elbow"] = "left_forarm"
 
+# Bandai Namco Research (22 joints; the pass-through joint_Root is folded away by the BVH
+# reader, so Hips is the root): Spine 15.7 cm above the hips is SMPL's spine1, Chest spine3;
+# Shoulder_L is the collar, UpperArm_L the shoulder joint, LowerArm_L the elbow.
+_BANDAI = _sided(
+    {
+        "pelvis": "Hips",
+        "{side}_hip": "UpperLeg_{S}",
+        "{side}_knee": "LowerLeg_{S}",
+        "{side}_ankle": "Foot_{S}",
+        "{side}_foot": "Toes_{S}",
+        "spine1": "Spine",
+        "spine3": "Chest",
+        "neck": "Neck",
+        "head": "Head",
+        "{side}_collar": "Shoulder_{S}",
+        "{side}_shoulder": "UpperArm_{S}",
+        "{side}_elbow": "LowerArm_{S}",
+        "{side}_wrist": "Hand_{S}",
+    },
+    ("L", "L"),
+    ("R", "R"),
+)
+# Ubisoft LAFAN1 (22 joints, three spine joints like SMPL).
+_LAFAN1 = _sided(
+    {
+        "pelvis": "Hips",
+        "{side}_hip": "{S}UpLeg",
+        "{side}_knee": "{S}Leg",
+        "{side}_ankle": "{S}Foot",
+        "{side}_foot": "{S}Toe",
+        "spine1": "Spine",
+        "spine2": "Spine1",
+        "spine3": "Spine2",
+        "neck": "Neck",
+        "head": "Head",
+        "{side}_collar": "{S}Shoulder",
+        "{side}_shoulder": "{S}Arm",
+        "{side}_elbow": "{S}ForeArm",
+        "{side}_wrist": "{S}Hand",
+    },
+    ("l", "Left"),
+    ("r", "Right"),
+)
+# Blender Rigify deform bones (Quaternius UAL glTF rig: DEF-hips, DEF-spine.001..003, ...).
+_RIGIFY = _sided(
+    {
+        "pelvis": "DEF-hips",
+        "{side}_hip": "DEF-thigh.{S}",
+        "{side}_knee": "DEF-shin.{S}",
+        "{side}_ankle": "DEF-foot.{S}",
+        "{side}_foot": "DEF-toe.{S}",
+        "spine1": "DEF-spine.001",
+        "spine2": "DEF-spine.002",
+        "spine3": "DEF-spine.003",
+        "neck": "DEF-neck",
+        "head": "DEF-head",
+        "{side}_collar": "DEF-shoulder.{S}",
+        "{side}_shoulder": "DEF-upper_arm.{S}",
+        "{side}_elbow": "DEF-forearm.{S}",
+        "{side}_wrist": "DEF-hand.{S}",
+    },
+    ("L", "L"),
+    ("R", "R"),
+)
+
 JOINT_MAPS: dict[str, dict[str, str | tuple[str, str]]] = {
     "cmu_mb": _CMU_MB,
     "cmu_max": _CMU_MAX,
@@ -222,6 +287,9 @@ JOINT_MAPS: dict[str, dict[str, str | tuple[str, str]]] = {
     "terrainrlsim": _TRL,
     "deepmimic": _DEEPMIMIC,
     "deepmimic20": _DEEPMIMIC20,
+    "bandai": _BANDAI,
+    "lafan1": _LAFAN1,
+    "rigify": _RIGIFY,
 }
 
 

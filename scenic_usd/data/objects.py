@@ -1,0 +1,145 @@
+"""Boxes that a motion implies: seats, backrests, lying surfaces, obstacles and stair steps.
+
+The counterpart of terrain fitting for things the body touches other than the floor. A
+``Box`` is an upright box (rotated only about the vertical), in the clip's world frame
+(metres, Z up): ``centre`` (3,), ``half`` (3,) half-extents along its own x, y, z, ``yaw``
+(radians, about +Z) and a ``kind``:
+
+* interaction objects (SAMP): ``seat``, ``backrest``, ``lie`` (the surface a body lies on);
+* terrain (LAFAN1 obstacles, warped stairs): ``obstacle``, ``step``. Terrain boxes are
+  rasterised into the window's height patch (``rasterize``); interaction objects are stored
+  beside it, so the heightmap stays the floor a person walks on.
+
+An ``ObjectTrack`` is a box with the frame range ``[start, end)`` of the clip during which the
+motion uses it; a window carries the tracks that overlap it.
+
+In shards a window's boxes are rows of ``boxes`` (W, MAX_BOXES, 8) float32:
+``cx, cy, cz, hx, hy, hz, yaw, kind_id`` with ``kind_id`` an index into ``BOX_KINDS``; unused
+rows are all zero (``kind_id`` 0 = ``none``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Box", "ObjectTrack", "BOX_KINDS", "TERRAIN_KINDS", "MAX_BOXES", "pack_boxes", "unpack_boxes",
+           "transform_boxes", "mirror_boxes", "rasterize", "box_top", "points_in_box"]
+
+BOX_KINDS = ("none", "seat", "backrest", "lie", "obstacle", "step")
+TERRAIN_KINDS = frozenset({"obstacle", "step"})
+MAX_BOXES = 16  # per window: a flight of stairs in a 5.4 m patch has up to ~16 steps
+
+
+@dataclass(frozen=True)
+class Box:
+    centre: tuple[float, float, float]
+    half: tuple[float, float, float]
+    yaw: float = 0.0
+    kind: str = "obstacle"
+
+    def __post_init__(self):
+        if self.kind not in BOX_KINDS[1:]:
+            raise ValueError(f"unknown box kind {self.kind!r}; kinds: {', '.join(BOX_KINDS[1:])}")
+        if min(self.half) <= 0:
+            raise ValueError(f"box half-extents must be positive, got {self.half}")
+
+    def row(self) -> np.ndarray:
+        return np.array([*self.centre, *self.half, self.yaw, BOX_KINDS.index(self.kind)], dtype=np.float32)
+
+    @classmethod
+    def from_row(cls, row) -> Box:
+        r = [float(v) for v in row]
+        return cls(tuple(r[0:3]), tuple(r[3:6]), r[6], BOX_KINDS[int(round(r[7]))])
+
+    def to_dict(self) -> dict:
+        return {"centre": list(self.centre), "half": list(self.half), "yaw": self.yaw, "kind": self.kind}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Box:
+        return cls(tuple(d["centre"]), tuple(d["half"]), float(d.get("yaw", 0.0)), d["kind"])
+
+    @property
+    def top(self) -> float:
+        return self.centre[2] + self.half[2]
+
+
+@dataclass(frozen=True)
+class ObjectTrack:
+    box: Box
+    start: int
+    end: int  # exclusive
+
+    def to_dict(self) -> dict:
+        return {"box": self.box.to_dict(), "start": self.start, "end": self.end}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ObjectTrack:
+        return cls(Box.from_dict(d["box"]), int(d["start"]), int(d["end"]))
+
+
+def pack_boxes(boxes: list[Box], max_boxes: int = MAX_BOXES) -> np.ndarray:
+    """(max_boxes, 8) float32 rows; the first ``max_boxes`` boxes, zero rows after them."""
+    out = np.zeros((max_boxes, 8), dtype=np.float32)
+    for k, b in enumerate(boxes[:max_boxes]):
+        out[k] = b.row()
+    return out
+
+
+def unpack_boxes(rows: np.ndarray) -> list[Box]:
+    return [Box.from_row(r) for r in np.asarray(rows) if int(round(float(r[7]))) != 0]
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def transform_boxes(boxes: list[Box], centre, yaw: float, z0: float = 0.0) -> list[Box]:
+    """Boxes in the frame of ``fitting.to_frame``: p' = Rz(-yaw) (p - (cx, cy, z0)), yaw' = yaw_b - yaw."""
+    r = _rz(-yaw)
+    off = np.array([centre[0], centre[1], z0])
+    return [Box(tuple(float(v) for v in r @ (np.asarray(b.centre) - off)), b.half, _wrap(b.yaw - yaw), b.kind)
+            for b in boxes]
+
+
+def mirror_boxes(boxes: list[Box]) -> list[Box]:
+    """y -> -y (``MotionClip.mirror``): centre y negated, yaw negated."""
+    return [Box((b.centre[0], -b.centre[1], b.centre[2]), b.half, _wrap(-b.yaw), b.kind) for b in boxes]
+
+
+def _wrap(a: float) -> float:
+    return float((a + math.pi) % (2 * math.pi) - math.pi)
+
+
+def points_in_box(points: np.ndarray, box: Box, margin: float = 0.0) -> np.ndarray:
+    """(N,) bool: points (N, 3) inside the box grown by ``margin`` on every side."""
+    p = (np.asarray(points, dtype=np.float64) - np.asarray(box.centre)) @ _rz(box.yaw)  # into box axes
+    return np.all(np.abs(p) <= np.asarray(box.half) + margin, axis=-1)
+
+
+def box_top(box: Box, xy: np.ndarray) -> np.ndarray:
+    """(N,) the box's top height over points xy (N, 2), -inf outside its footprint."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    p = np.concatenate([xy, np.full((len(xy), 1), box.centre[2])], axis=1)
+    inside = points_in_box(p, box)
+    return np.where(inside, box.top, -np.inf)
+
+
+def rasterize(boxes: list[Box], size: int, cell: float, floor: float = 0.0) -> np.ndarray:
+    """(size, size) float32 height patch: ``floor`` raised to the top of every terrain box.
+
+    Pixel (i, j) has its centre at x = (j - (size-1)/2) cell, y = (i - (size-1)/2) cell (the
+    shard contract's patch layout). Interaction objects (seat, backrest, lie) are left out.
+    """
+    half = (size - 1) / 2.0
+    c = (np.arange(size) - half) * cell
+    xx, yy = np.meshgrid(c, c)  # xx[i, j] = x of column j, yy[i, j] = y of row i
+    xy = np.stack([xx.ravel(), yy.ravel()], axis=1)
+    h = np.full(len(xy), floor, dtype=np.float64)
+    for b in boxes:
+        if b.kind in TERRAIN_KINDS:
+            h = np.maximum(h, box_top(b, xy))
+    return h.reshape(size, size).astype(np.float32)
