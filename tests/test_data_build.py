@@ -65,6 +65,13 @@ def test_segments_and_split_rules():
     assert a == assign_split(list(reversed(rels)), seed=0)  # per clip, not by order
     assert 1 <= sum(v == "test" for v in a.values()) <= 10
     assert set(assign_split(rels[:2], seed=0).values()) == {"train", "test"}  # never an empty test split
+    # a class held by >= 3 clips, none of them in test, gets one clip moved to test
+    train_only = [r for r in rels if a[r] == "train"][:3]
+    b = assign_split(rels, seed=0, classes={r: {"lie"} for r in train_only})
+    assert [b[r] for r in train_only].count("test") == 1
+    assert {r: v for r, v in b.items() if r not in train_only} == {r: v for r, v in a.items() if r not in train_only}
+    c = assign_split(rels, seed=0, classes={r: {"lie"} for r in train_only[:2]})  # two clips: left alone
+    assert c == a
 
 
 def test_shards_follow_the_contract(built):
@@ -243,3 +250,30 @@ def test_export_usd_writes_a_valid_stage(tmp_path, cli):
     assert stage.GetEndTimeCode() == 39
     r = cli("dataset", "export-usd", data, "--index", "99", "-o", out)
     assert r.exit_code == 2 and "windows" in r.output
+
+
+def test_floor_segments_keep_their_boxes_in_the_patch_frame():
+    from scenic_usd.data.build import BuildOptions, clip_windows
+    from scenic_usd.data.objects import Box, ObjectTrack, unpack_boxes
+
+    clip = walking_clip(FRAMES)
+    clip.labels = np.full(FRAMES, "walk")
+    clip.texts = np.full(FRAMES, "a person walks")
+    step = Box((float(clip.root_pos[45, 0]), 0.0, 0.1), (0.3, 0.5, 0.1), 0.0, "obstacle")
+    seat = Box((float(clip.root_pos[-1, 0]) + 1.0, 0.0, 0.22), (0.25, 0.25, 0.22), 0.0, "seat")
+    clip.meta.update(terrain="floor", objects=[ObjectTrack(step, 0, 60).to_dict(), ObjectTrack(seat, 60, 90).to_dict()])
+    flat = np.zeros((1, 128, 128), np.float32)
+    arrays, texts, st = clip_windows(clip, flat, np.array(["flat"]), BuildOptions(variants=1, mirror=True))
+    assert st["floor_segments"] == st["segments"] == 2 and texts == ["a person walks"]
+    # segment 0, window 0 (frames 0-39): the step only; its mirror has it mirrored
+    first, mirrored = unpack_boxes(arrays["boxes"][0]), unpack_boxes(arrays["boxes"][1])
+    assert [b.kind for b in first] == ["obstacle"] and mirrored[0].centre[1] == pytest.approx(-first[0].centre[1])
+    # the step is rasterised into the patch (floor at 0, top 0.2 m), in the same frame as the motion
+    patch = arrays["patch"][0]
+    assert set(np.unique(patch)) <= {0.0, np.float32(0.2)} and (patch > 0.1).sum() > 100
+    b = first[0]
+    assert sample_heights(patch, np.array([b.centre[:2]]), PATCH_CELL)[0] == pytest.approx(0.2)
+    # segment 1 (frames 30-89), window at 20 (frames 50-89) sees the seat (frames 60-90), not rasterised
+    last = unpack_boxes(arrays["boxes"][-1])
+    assert {x.kind for x in last} == {"obstacle", "seat"}
+    assert arrays["boxes"].shape[1:] == (16, 8) and arrays["patch"].max() == pytest.approx(0.2)

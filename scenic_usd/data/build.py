@@ -24,8 +24,9 @@ checked, atomic) and ``out_dir/meta.json``.
 Split: by source clip, never by window: a clip is in test when the first 8 bytes of
 sha1("<seed>:<relative path>") / 2**64 < ``test_fraction`` (10 %); if that leaves the test split
 empty (few clips), the clip with the smallest hash goes to test (and with an empty train split,
-the largest to train). Mirrors and terrain variants
-of a clip stay with it.
+the largest to train). A class that at least 3 clips hold (60 frames or more each) but no test
+clip does gets its smallest-hash clip moved to test. Mirrors and terrain variants of a clip stay
+with it, and a derived clip (a walk warped onto stairs) with the clip it came from.
 """
 
 from __future__ import annotations
@@ -104,14 +105,25 @@ def _hash01(seed: int, rel: str) -> float:
     return int.from_bytes(hashlib.sha1(f"{seed}:{rel}".encode()).digest()[:8], "big") / 2.0**64
 
 
-def assign_split(rels: list[str], seed: int = 0, test_fraction: float = 0.1) -> dict[str, str]:
-    """Clip -> "train" / "test" (deterministic, by clip; see the module doc)."""
+def assign_split(rels: list[str], seed: int = 0, test_fraction: float = 0.1,
+                 classes: dict[str, set[str]] | None = None, min_clips: int = 3) -> dict[str, str]:
+    """Clip -> "train" / "test" (deterministic, by clip; see the module doc).
+
+    ``classes``: the classes each clip holds; a class held by at least ``min_clips`` clips
+    and by none of the test split gets the one of them with the smallest hash moved to test,
+    so every class with data can be evaluated.
+    """
     h = {r: _hash01(seed, r) for r in rels}
     out = {r: ("test" if h[r] < test_fraction else "train") for r in rels}
     if len(rels) >= 2 and test_fraction > 0 and "test" not in out.values():
         out[min(rels, key=lambda r: h[r])] = "test"
     if len(rels) >= 2 and "train" not in out.values():
         out[max(rels, key=lambda r: h[r])] = "train"
+    if classes and test_fraction > 0:
+        for c in sorted({c for cs in classes.values() for c in cs}):
+            holders = [r for r in rels if c in classes.get(r, ())]
+            if len(holders) >= min_clips and all(out[r] == "train" for r in holders):
+                out[min(holders, key=lambda r: h[r])] = "test"
     return out
 
 
@@ -364,7 +376,11 @@ def build_dataset(source_dir: str | os.PathLike, out_dir: str | os.PathLike, opt
     bar.close()
     fit_seconds = time.perf_counter() - t_fit
 
-    groups = assign_split(sorted({s.split_id for s in specs}), opts.seed, opts.test_fraction)
+    held: dict[str, set[str]] = {}  # split group -> classes with at least one segment of frames
+    for s in specs:
+        frames = done.get(s.rel, {}).get("class_frames") or {}
+        held.setdefault(s.split_id, set()).update(c for c, n in frames.items() if n >= SEGMENT)
+    groups = assign_split(sorted({s.split_id for s in specs}), opts.seed, opts.test_fraction, held)
     split = {s.rel: groups[s.split_id] for s in specs}
     meta = _assemble(out_dir, specs, done, split, opts, db, fp)
     meta["timing"] = {"total_s": round(time.perf_counter() - t_start, 2), "fit_s": round(fit_seconds, 2),

@@ -207,12 +207,13 @@ def _quaternius(root: Path) -> list[dict]:
     files = sorted((root / "quaternius_ual").glob("*.gl[bt]*"))
     if not files:
         return []
-    from scenic_usd.motion.gltf import animation_names
+    from scenic_usd.motion.gltf import read_gltf
+    from scenic_usd.motion.labels import UAL_CLIPS
 
     out = []
-    for p in files:
-        for name in animation_names(p, moving_only=True):
-            out.append(dict(path=p, kind="gltf", dataset="quaternius", variant=name))
+    for p in files:  # the animations labels.UAL_CLIPS describes (static poses and duplicates are left out)
+        names = {a.name for a in read_gltf(p).gltf.animations}
+        out += [dict(path=p, kind="gltf", dataset="quaternius", variant=n) for n in sorted(names & set(UAL_CLIPS))]
     return out
 
 
@@ -408,11 +409,16 @@ def _load_samp(spec: ClipSpec, fps: float, min_frames: int):
     return clip, info
 
 
+LOOP_SECONDS = 8.0  # glTF loops (1-3 s each) are repeated into clips this long
+
+
 @functools.lru_cache(maxsize=2)
 def _gltf_clips(path: str, fps: float, min_frames: int) -> dict:
+    """Every moving animation of a glTF file, retargeted once per worker process."""
     from scenic_usd.motion.gltf import gltf_clips
 
-    return {c.meta.get("animation", c.name): c for c in gltf_clips(path, fps=fps, min_seconds=min_frames / fps)}
+    seconds = max(LOOP_SECONDS, min_frames / fps)
+    return {c.source.rsplit("#", 1)[-1]: c for c in gltf_clips(path, fps=fps, min_seconds=seconds)}
 
 
 def _load_gltf(spec: ClipSpec, fps: float, min_frames: int):

@@ -9,6 +9,8 @@ Dispatch (on the extension, then on the content):
                           written from ``MotionClip.to_arrays`` (has ``local_rot``) -> as is
 ``.pkl`` / ``.pickle``    ``smpl_params.load_smpl_pickle`` (HPS, SCENIC segment, LaserHuman),
                           through the restricted unpickler
+``.glb`` / ``.gltf``      (and their ``.gz``) ``gltf.load_gltf_animations`` -> ``gltf.source_to_clip``:
+                          the first non-static animation, or ``animation=`` (name or index)
 ========================  ==============================================================
 
 Options (all keyword): ``fps`` output rate (30; None keeps the source's), ``scale`` / ``up`` /
@@ -17,7 +19,8 @@ Options (all keyword): ``fps`` output rate (30; None keeps the source's), ``scal
 use it as the rest pose and drop it; an int or None to choose), ``character`` for DeepMimic,
 ``trust_pickle``, ``labels`` (True: PFNN per-frame gait labels when the ``.gait`` is found,
 else the clip-name class; False: none), ``texts`` (True: per-frame texts from the labels,
-seeded by the clip name), ``contacts`` (True).
+seeded by the clip name), ``contacts`` (True), ``animation`` and ``root_motion`` for glTF
+(see ``gltf.in_place_root_motion``; "auto").
 
 The retarget report (``retarget.RetargetReport`` as a dict) goes to ``clip.meta["report"]``.
 """
@@ -74,10 +77,19 @@ def load_motion(path: str | os.PathLike, **opts) -> MotionClip:
     texts_opt = opts.get("texts", True)
     fps = opts.get("fps", 30.0)
     known = {"fps", "scale", "up", "source_fps", "joint_map", "rest", "tpose_frame", "character", "trust_pickle",
-             "labels", "texts", "contacts", "fix_amc2bvh_fps"}
+             "labels", "texts", "contacts", "fix_amc2bvh_fps", "animation", "root_motion"}
     unknown = set(opts) - known
     if unknown:
         raise TypeError(f"load_motion: unknown option(s) {', '.join(sorted(unknown))}")
+
+    if p.name.lower().endswith((".glb", ".gltf", ".glb.gz", ".gltf.gz")):
+        from scenic_usd.motion.gltf import pick_animation, source_to_clip
+
+        src = pick_animation(where, opts.get("animation"))
+        clip, report = source_to_clip(src, fps=fps, min_seconds=0.0, root_motion=opts.get("root_motion", "auto"),
+                                      joint_map=opts.get("joint_map"), compute_contacts=opts.get("contacts", True))
+        clip.source = f"{where}#{src.name}"
+        return _attach_labels(clip, labels_opt, texts_opt)
 
     if ext == ".bvh":
         from scenic_usd.motion.bvh import load_bvh
@@ -137,7 +149,7 @@ def load_motion(path: str | os.PathLike, **opts) -> MotionClip:
         clip = load_smpl_pickle(where, fps=opts.get("source_fps"), up=opts.get("up"),
                                 trust=opts.get("trust_pickle", False))
     else:
-        raise InputError(where, f"unsupported motion file type {ext or '(none)'!r} (bvh, txt/json, npz, pkl)")
+        raise InputError(where, f"unsupported motion file type {ext or '(none)'!r} (bvh, txt/json, npz, pkl, glb/gltf)")
     if fps is not None and abs(clip.fps - fps) > 1e-9:
         clip = clip.resample(fps)
     if opts.get("contacts", True) and clip.contacts is None:

@@ -53,7 +53,7 @@ import numpy as np
 from scenic_usd.errors import InputError
 from scenic_usd.io.compressed import read_bytes
 
-__all__ = ["CLASSES", "OTHER", "LABELS", "OTHER_TEXT", "STAND_SPEED", "CLIP_DESCRIPTIONS", "PFNN_GAIT_COLUMNS", "PFNN_TO_CLASS", "CLIP_RULES", "COVERAGE", "MISSING_CLASSES", "PHRASES",
+__all__ = ["CLASSES", "OTHER", "LABELS", "OTHER_TEXT", "STAND_SPEED", "CLIP_DESCRIPTIONS", "PFNN_GAIT_COLUMNS", "PFNN_TO_CLASS", "CLIP_RULES", "UAL_CLIPS", "UAL_SKIP", "COVERAGE", "MISSING_CLASSES", "PHRASES",
            "read_pfnn_gait", "pfnn_frame_labels", "find_pfnn_gait", "clip_label", "text_for", "frame_texts",
            "label_segments", "coverage_seconds", "clip_description", "clip_labels", "stand_frames"]
 
@@ -120,6 +120,51 @@ CLIP_DESCRIPTIONS: tuple[tuple[str, str, str], ...] = (
     (r"roll", OTHER, "a person rolls on the ground"),
     (r"spin", OTHER, "a person spins around"),
 )
+
+# Quaternius UAL glTF clips (``quaternius_ual/<file>#<animation>``): the animation name -> (label,
+# description). Animations not listed (static poses, in-place duplicates of a root-motion clip,
+# swimming, an airborne loop without vertical motion) are not used (``UAL_SKIP``).
+UAL_CLIPS: dict[str, tuple[str, str]] = {
+    "Crouch_Fwd_Loop": ("crouch", "a person walks forward in a low crouch"),
+    "Crouch_Idle_Loop": ("crouch", "a person stays crouched low"),
+    "Dance_Loop": (OTHER, "a person dances in place"),
+    "Death01": ("lie", "a person collapses and ends lying on the ground"),
+    "Driving_Loop": ("sit", "a person sits and steers a vehicle"),
+    "Fixing_Kneeling": ("crouch", "a person kneels to work on the ground and stands up"),
+    "Hit_Chest": (OTHER, "a person flinches from a hit to the chest"),
+    "Hit_Head": (OTHER, "a person recoils from a blow to the head"),
+    "Idle_Loop": ("stand", "a person stands idle"),
+    "Idle_Talking_Loop": ("stand", "a person stands talking with hand gestures"),
+    "Idle_Torch_Loop": ("stand", "a person stands holding up a torch"),
+    "Interact": (OTHER, "a person reaches out to interact with something"),
+    "Jog_Fwd_Loop": ("run", "a person runs forward"),
+    "Jump_Land": ("jump", "a person lands from a jump"),
+    "Jump_Start": ("jump", "a person crouches and jumps up"),
+    "PickUp_Table": (OTHER, "a person picks something up from a table"),
+    "Pistol_Idle_Loop": ("stand", "a person stands holding a pistol"),
+    "Pistol_Reload": (OTHER, "a person reloads a pistol"),
+    "Pistol_Shoot": (OTHER, "a person fires a pistol"),
+    "Punch_Cross": (OTHER, "a person throws a cross punch"),
+    "Punch_Enter": (OTHER, "a person raises fists into a fighting stance"),
+    "Punch_Jab": (OTHER, "a person jabs"),
+    "Push_Loop": ("push", "a person leans forward and pushes something heavy"),
+    "Roll_RM": (OTHER, "a person dives forward into a roll"),
+    "Sitting_Enter": ("sit", "a person sits down"),
+    "Sitting_Exit": ("sit", "a person stands up from a seat"),
+    "Sitting_Idle_Loop": ("sit", "a person sits still"),
+    "Sitting_Talking_Loop": ("sit", "a person sits and talks, gesturing"),
+    "Spell_Simple_Enter": (OTHER, "a person raises a hand to cast a spell"),
+    "Spell_Simple_Exit": (OTHER, "a person lowers a casting hand"),
+    "Spell_Simple_Idle_Loop": ("stand", "a person stands with a hand raised, ready to cast"),
+    "Spell_Simple_Shoot": (OTHER, "a person casts a spell forward"),
+    "Sprint_Loop": ("run", "a person sprints forward"),
+    "Sword_Attack_RM": (OTHER, "a person lunges forward with a sword slash"),
+    "Sword_Idle": ("stand", "a person stands in a sword-ready stance"),
+    "Walk_Formal_Loop": ("walk", "a person walks forward upright and stiffly"),
+    "Walk_Loop": ("walk", "a person walks forward"),
+}
+UAL_SKIP = ("A_TPose", "Idle", "Sit", "Walk", "T-Pose", "Jump_Loop", "Roll", "Swim_Fwd_Loop", "Swim_Idle_Loop",
+            "Sword_Attack", "Pistol_Aim_Down", "Pistol_Aim_Neutral", "Pistol_Aim_Up")
 
 # Which classes each source of /work/shared/data provides (clip names, CMU descriptions, PFNN
 # gait columns). "labels only": PFNN clips whose BVH is not in the snapshot.
@@ -286,6 +331,8 @@ def frame_texts(labels: np.ndarray, rng=None) -> np.ndarray:
 def clip_description(rel_path: str | os.PathLike) -> tuple[str, str | None]:
     """(label in ``LABELS``, description or None) of a clip from its path relative to the data root."""
     rel = Path(rel_path).as_posix()
+    if "#" in rel and rel.split("#", 1)[1] in UAL_CLIPS:
+        return UAL_CLIPS[rel.split("#", 1)[1]]
     for pattern, label, text in CLIP_DESCRIPTIONS:
         if re.search(pattern, rel, flags=re.IGNORECASE):
             return label, text
