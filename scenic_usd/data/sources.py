@@ -399,14 +399,17 @@ def _lafan1_clip(spec: ClipSpec, clip, info):
 
 
 def _load_samp(spec: ClipSpec, fps: float, min_frames: int):
+    """SAMP: the AMASS path, per-frame sit/lie phases, and the seat / sofa boxes the motion implies."""
     from scenic_usd.data import interaction
 
-    clip, tracks, info = interaction.samp_clip(spec.path, seed=spec.rel)
+    clip = interaction.load_samp(spec.path)  # floor moved to z = 0, labels and texts from the phases
+    phases = [tuple(p) for p in clip.meta["samp"]["phases"]]
+    tracks = interaction.fit_interaction_objects(clip, phases)
     if abs(clip.fps - fps) > 1e-9:
-        clip = clip.resample(fps)
+        raise InputError(spec.path, f"SAMP clips are {fps:g} fps; this one is {clip.fps:g}")
     clip.meta["objects"] = [t.to_dict() for t in tracks]
     clip.meta["terrain"] = "floor"  # the capture room's floor; the seat is an object, not terrain
-    return clip, info
+    return clip, {"object": clip.meta["samp"]["object"], "phases": len(phases)}
 
 
 LOOP_SECONDS = 8.0  # glTF loops (1-3 s each) are repeated into clips this long
@@ -433,16 +436,42 @@ def _load_gltf(spec: ClipSpec, fps: float, min_frames: int):
     return clip, {"animation": spec.variant}
 
 
+STAIRS_MAX_FRAMES = 150  # the walking stretch warped onto one flight (5 s at 30 fps)
+
+
 def _load_stairs(spec: ClipSpec, fps: float, min_frames: int):
-    """A straight walk warped onto a flight of stairs (``data.stairs``), up or down."""
+    """A straight walk warped onto a flight of stairs (``data.stairs``), up or down.
+
+    The longest stretch of the walk without standing (at most ``STAIRS_MAX_FRAMES``) is turned
+    to walk along +X with its floor at z = 0, as ``stairs.random_stair_warp`` expects. Texts
+    join the flight's phrasing and the walk's style ("... the stairs like an elderly person").
+    """
     from scenic_usd.data import stairs
+    from scenic_usd.data.fitting import to_frame
+    from scenic_usd.data.obstacles import floor_height
+    from scenic_usd.motion.labels import label_segments, stand_frames
+    from scenic_usd.motion.style_texts import STYLES
 
     _, walk, info = _retarget_source(spec, fps)
+    moving = ~stand_frames(walk.root_pos, walk.fps)
+    runs = [(a, b) for a, b, m in label_segments(moving.astype(str)) if m == "True"]
+    a, b = max(runs, key=lambda r: r[1] - r[0], default=(0, 0))
+    if b - a < min_frames:
+        raise InputError(spec.path, f"no walking stretch of {min_frames} frames to put on stairs")
+    mid = (a + b) // 2
+    a, b = max(a, mid - STAIRS_MAX_FRAMES // 2), min(b, mid + STAIRS_MAX_FRAMES // 2)
+    walk = walk.slice(a, b)
+    d = walk.root_pos[-1, :2] - walk.root_pos[0, :2]
+    walk = to_frame(walk, walk.root_pos[0, :2], math.atan2(d[1], d[0]), floor_height(walk))
     rng = np.random.default_rng(zlib.crc32(spec.rel.encode()))
-    clip, boxes, winfo = stairs.stairs_clip(walk, rng, spec.variant, style=spec.style)
-    clip.meta["objects"] = [{"box": b.to_dict(), "start": 0, "end": clip.num_frames} for b in boxes]
+    clip, boxes, winfo = stairs.random_stair_warp(walk, rng, direction=1 if spec.variant == "up" else -1)
+    _, _, adv = STYLES.get(spec.style, ("", "", ""))
+    if adv:
+        clip.texts = np.char.add(clip.texts.astype(str), f" {adv}")
+    clip.meta["objects"] = [{"box": bx.to_dict(), "start": 0, "end": clip.num_frames} for bx in boxes]
     clip.meta["terrain"] = "floor"
-    info.update(winfo)
+    info.update(frames_used=[int(a), int(b)], steps=len(boxes),
+                **{k: winfo[k] for k in ("direction", "net_height", "unresolved") if k in winfo})
     return clip, info
 
 
