@@ -394,7 +394,7 @@ def _lafan1_clip(spec: ClipSpec, clip, info):
     clip.meta["objects"] = [t.to_dict() for t in tracks]
     # only the obstacle course is walked on uneven ground; the floor clips crawl, lie and fall on it
     clip.meta["terrain"] = "fit" if family in ("obstacles", "walk") else "floor"
-    info.update(family=family, floor_shift_m=floor, obstacles=len(tracks))
+    info.update(family=family, floor_shift_m=floor, obstacles=len(obstacles.unique_boxes(tracks)))
     return clip, info
 
 
