@@ -280,8 +280,9 @@ def test_warp_bandai_walk(bandai_walk, direction):
 
 
 def test_bandai_knee_hinge_and_feet_are_measured(bandai_walk):
-    """Bandai thighs and ankles carry twisted frames: SMPL's thigh +Y is not the knee axis there, the
-    measured hinge is (the walk's knees then bend forward only) and the fixed foot points lie flat."""
+    """Retargeting now turns the Bandai thighs, shins and ankles about their bones so the knees bend
+    about SMPL's own axis (its thigh +Y): the measured hinge and the rest hinge read the same, the
+    walk's knees bend forward only, and the foot points lie flat."""
     from scenic_usd.body.ik import knee_flexion, knee_hinge
     from scenic_usd.body.kinematics import forward_kinematics
     from scenic_usd.data.stairs import foot_points
@@ -291,7 +292,7 @@ def test_bandai_knee_hinge_and_feet_are_measured(bandai_walk):
         flex = knee_flexion(pos, grot, side)
         assert flex.min() > -1.0 and 50.0 < flex.max() < 100.0  # a walk's knee: ~0 at stance, 60-80 in swing
         rest = knee_flexion(pos, grot, side, hinge="rest")
-        assert np.abs(rest - flex).max() > 20.0  # SMPL's axis misreads these frames
+        assert np.abs(rest - flex).max() < 2.0  # before the retarget's hinge-twist step: off by > 20 deg
         h = knee_hinge(pos, grot, side)
         assert np.isclose(np.linalg.norm(h), 1.0)
     st = detect_stances(bandai_walk, pos)

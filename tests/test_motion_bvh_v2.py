@@ -147,6 +147,19 @@ def test_real_bandai_file():
     assert rep.pose_error_m < 0.03
     assert np.all(pos[:, 15, 2] > pos[:, 0, 2] + 0.4)  # head above the pelvis
     assert 0.85 < np.median(pos[:, 0, 2]) < 1.0
+    _knees_bend_about_smpls_axis(clip)
+
+
+def _knees_bend_about_smpls_axis(clip):
+    """The zero pose of Bandai and LAFAN1 is not a T-pose; without the hinge-twist step the thighs
+    came out turned 90-180 deg about themselves (a knee bending sideways on the mesh)."""
+    from scenic_usd.body.ik import knee_flexion
+
+    pos, grot = clip.global_positions(), clip.global_rotations()
+    for side in ("left", "right"):
+        flex = knee_flexion(pos, grot, side, hinge="rest")  # about SMPL's own thigh axis
+        assert np.percentile(flex, 1) > -5.0 and np.percentile(flex, 99) < 110.0
+    assert all(abs(v) > 45 for k, v in clip.meta["hinge_twist_correction_deg"].items() if "hip" in k)
 
 
 @pytest.mark.skipif(not LAFAN.is_dir(), reason="shared/data/lafan1 not available")
@@ -163,3 +176,4 @@ def test_real_lafan1_file():
     assert rep.pose_error_m < 0.03
     pos = clip.global_positions()
     assert np.all(pos[:, 15, 2] > pos[:, 0, 2] + 0.3)
+    _knees_bend_about_smpls_axis(clip)

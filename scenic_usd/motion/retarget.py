@@ -28,7 +28,10 @@ Method (``retarget``):
    ``prior_weight``): bones point exactly where the source's point even when the source
    bends through joints SMPL lacks (CMU's LHipJoint/LowerBack rotate 20-30 deg in PFNN) or has
    a rest pose unlike a T-pose (TerrainRLSim Male1: zero pose bent 90 deg); twist still comes
-   from the transfer. **Feet (2c, ``calibrate_feet``).** Where the source foot stands flat
+   from the transfer. **Hinge twist (2d, with ``refine``):** a bone's twist is turned so SMPL's
+   knees, ankles and elbows bend in the plane the source's do (``_calibrate_hinge_twist``: one
+   constant angle per joint, positions unchanged), which a zero pose unlike a T-pose would
+   otherwise leave off by up to 180 deg. **Feet (2c, ``calibrate_feet``).** Where the source foot stands flat
    (heel and toe slow and low), the SMPL foot is turned by one constant pitch so it is flat
    too (source toe joints sit higher or lower above the sole than SMPL's; TerrainRLSim: 15 deg).
 3. **Missing SMPL joints.** A joint between two mapped joints on one chain (spine2, or spine1
@@ -57,6 +60,7 @@ Method (``retarget``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -389,6 +393,68 @@ def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + k + k @ k / (1 + c)
 
 
+# Hinges whose bend plane fixes the twist of the bones around them (step 2d): (upper joint,
+# hinge joint, lower joint, the way the lower bone swings when the hinge bends, rest axes).
+# The twist of the joints listed first in each row is corrected.
+HINGES: tuple[tuple[tuple[str, ...], str, str, str, tuple[float, float, float]], ...] = tuple(
+    row for side in ("left", "right") for row in (
+        ((f"{side}_hip", f"{side}_knee"), f"{side}_hip", f"{side}_knee", f"{side}_ankle", (-1.0, 0.0, 0.0)),
+        ((f"{side}_ankle",), f"{side}_knee", f"{side}_ankle", f"{side}_foot", (1.0, 0.0, 0.0)),
+        ((f"{side}_shoulder", f"{side}_elbow"), f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist",
+         (1.0, 0.0, 0.0)),
+    ))
+
+
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
+
+
+def _calibrate_hinge_twist(g, src_pos, smpl_to_pos, smpl_rest, rotated: set[int], min_weight: float = 3.0
+                           ) -> dict[str, float]:
+    """Turn bones about themselves so SMPL's knees, ankles and elbows bend in the source's plane.
+
+    Bone directions fix everything but the twist of a lone bone, which comes from the rest
+    alignment; a source whose zero pose is not a T-pose (Bandai Namco's skeleton lies along X)
+    leaves it off by up to 180 deg, so a knee would bend sideways on the SMPL mesh while every
+    joint position is right. Per hinge (upper, hinge, lower joint) the source's bend axis
+    n(t) = (hinge - upper) x (lower - hinge) is compared with SMPL's, h = d_upper x flex (the
+    rest bone and the way the lower bone swings when the hinge bends), seen in each corrected
+    joint's frame; one constant twist about the joint's own rest bone, the circular mean of the
+    per-frame angles weighted by sin^2 of the bend, is applied to every frame (in place on
+    ``g``). Positions do not change: the twist axis is the bone. Returns degrees per joint.
+    """
+    idx = {n: i for i, n in enumerate(SMPL22_NAMES)}
+    out: dict[str, float] = {}
+    for fixed, up, mid, low, flex in HINGES:
+        u, m, lo = idx[up], idx[mid], idx[low]
+        if not {u, m, lo} <= set(smpl_to_pos):
+            continue
+        a = src_pos[:, smpl_to_pos[m]] - src_pos[:, smpl_to_pos[u]]
+        b = src_pos[:, smpl_to_pos[lo]] - src_pos[:, smpl_to_pos[m]]
+        n = np.cross(a, b)
+        sin2 = (np.linalg.norm(n, axis=-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1),
+                                                      1e-9)) ** 2
+        if sin2.sum() < min_weight:  # hardly ever bent: the bend plane says nothing
+            continue
+        n = normalize(n)
+        d_up, b_rest = normalize(smpl_rest[m] - smpl_rest[u]), normalize(smpl_rest[lo] - smpl_rest[m])
+        bent = np.cross(d_up, b_rest)  # SMPL's ankle is bent at rest; its knee and elbow are straight
+        h = normalize(bent if np.linalg.norm(bent) > 0.2 else np.cross(d_up, np.asarray(flex)))
+        for name in fixed:
+            j = idx[name]
+            if j not in rotated:
+                continue
+            child = next(c for c in _SMPL_CHILDREN[j] if c in (m, lo))
+            d = normalize(smpl_rest[child] - smpl_rest[j])
+            n_loc = np.einsum("tji,tj->ti", g[:, j], n)  # the source bend axis in j's frame
+            ang = np.arctan2(np.einsum("i,ti->t", d, np.cross(h, n_loc)), n_loc @ h)
+            theta = float(np.angle(np.sum(sin2 * np.exp(1j * ang))))
+            g[:, j] = g[:, j] @ _axis_rotation(d, theta)
+            out[name] = round(math.degrees(theta), 2)
+    return out
+
+
 def _calibrate_feet(g, src_pos, smpl_to_pos, smpl_rest, fps, min_frames: int = 5) -> dict[str, float]:
     """Make each SMPL foot flat where the source foot stands flat (in place on ``g``).
 
@@ -662,6 +728,7 @@ def retarget(
                 used += 1
             if used:
                 g[:, j] = _wahba_batch(b)
+    twist_fix = _calibrate_hinge_twist(g, src_pos, smpl_to_pos, smpl_rest, set(smpl_to_rot)) if refine else {}
     foot_fix = _calibrate_feet(g, src_pos, smpl_to_pos, smpl_rest, src.fps) if calibrate_feet else {}
     from scenic_usd.body.rotations import matrix_to_quaternion, quaternion_slerp, quaternion_to_matrix
 
@@ -694,7 +761,7 @@ def retarget(
         root = src_anchor.copy()
     clip = MotionClip(root_pos=root, local_rot=local, fps=src.fps, name=src.name, source=src.source, labels=labels,
                       meta=dict(src.meta, joint_map=map_name, leg_ratio=ratio, retargeted_from_fps=src.fps,
-                                foot_pitch_correction_deg=foot_fix))
+                                foot_pitch_correction_deg=foot_fix, hinge_twist_correction_deg=twist_fix))
 
     # ---- report (at the source rate, before resampling)
     smpl_pos, _ = forward_kinematics(root, local)
