@@ -186,8 +186,16 @@ def test_stats_table(built):
         # window minutes: every frame of every window (variants and mirrors included)
         wm = sum(st["splits"][split]["window_minutes"].values())
         assert wm == pytest.approx(meta["counts"][split]["windows"] * 40 / 30 / 60)
+    # the top-level summary: minutes and windows per class, source and style; distinct texts
+    assert st["total_minutes"] == pytest.approx(sum(c["frames"] for c in meta["clips"].values()) / 30 / 60)
+    assert st["classes"]["walk"]["minutes"] > 0 and st["classes"]["walk"]["windows"] > 0
+    assert sum(v["windows"] for v in st["classes"].values()) == sum(c["windows"] for c in meta["counts"].values())
+    assert st["sources"] == {"custom": {"minutes": pytest.approx(st["total_minutes"], abs=1e-3),
+                                        "windows": sum(c["windows"] for c in meta["counts"].values())}}
+    assert st["styles"] == {} and st["distinct_texts"] == meta["distinct_texts"] >= 1
     table = format_stats(st)
     assert table.splitlines()[0].startswith("| class | train min | test min")
+    assert "| source | minutes | windows |" in table and "distinct texts:" in table
     assert any(line.startswith("| walk |") for line in table.splitlines())
     with pytest.raises(InputError):
         dataset_stats(out / "train")
@@ -205,6 +213,10 @@ def test_cli(source, built, tmp_path):
                              "--patch-db", str(db_path), "--limit-clips", "2", "--variants", "1", "--quiet"])
     assert res.exit_code == 0, res.output
     assert "windows" in res.output and (tmp_path / "o" / "meta.json").is_file()
+    res = r.invoke(dataset, ["stats", str(tmp_path / "o"), "--json"])
+    st = json.loads(res.output)
+    assert {"total_minutes", "classes", "sources", "styles", "distinct_texts"} <= set(st)
+    assert all(set(v) == {"minutes", "windows"} for k in ("classes", "sources", "styles") for v in st[k].values())
     res = r.invoke(dataset, ["build", "--source", str(root), "-o", str(tmp_path / "own"), "--workers", "1",
                              "--patches", "60", "--limit-clips", "1", "--variants", "1", "--no-mirror", "--quiet"])
     assert res.exit_code == 0, res.output
@@ -277,3 +289,17 @@ def test_floor_segments_keep_their_boxes_in_the_patch_frame():
     last = unpack_boxes(arrays["boxes"][-1])
     assert {x.kind for x in last} == {"obstacle", "seat"}
     assert arrays["boxes"].shape[1:] == (16, 8) and arrays["patch"].max() == pytest.approx(0.2)
+
+
+def test_export_shows_a_windows_boxes_as_labelled_meshes():
+    import math
+
+    from scenic_usd.data.export import _box_part
+    from scenic_usd.data.objects import Box
+
+    part = _box_part(Box((1.0, 2.0, 0.5), (0.5, 0.25, 0.5), math.pi / 2, "seat"), "seat_0")
+    v = np.asarray(part.points)
+    np.testing.assert_allclose(v.min(0), [0.75, 1.5, 0.0], atol=1e-6)  # turned 90 deg: x and y extents swap
+    np.testing.assert_allclose(v.max(0), [1.25, 2.5, 1.0], atol=1e-6)
+    assert part.labels == {"class": ["seat"]} and list(part.face_counts) == [4] * 6
+    assert sorted(set(part.face_indices.tolist())) == list(range(8))

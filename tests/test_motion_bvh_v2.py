@@ -177,3 +177,12 @@ def test_real_lafan1_file():
     pos = clip.global_positions()
     assert np.all(pos[:, 15, 2] > pos[:, 0, 2] + 0.3)
     _knees_bend_about_smpls_axis(clip)
+
+
+@pytest.mark.skipif(not (SHARED_DATA / "cmu_more").is_dir(), reason="shared/data/cmu_more not available")
+@pytest.mark.parametrize("name, joints, family, scale", [("01_02.bvh.gz", 31, "cmu_mb", 0.056444),
+                                                          ("14_07.bvh.gz", 43, "daz", 0.01)])
+def test_real_cmu_more_variants(name, joints, family, scale):
+    src = load_bvh(SHARED_DATA / "cmu_more" / name)
+    assert src.num_joints == joints and src.fps == 120.0 and src.meta["scale"] == pytest.approx(scale)
+    assert detect_joint_map(src) == family

@@ -219,6 +219,11 @@ _WORKER: dict = {}
 
 
 def _init_worker(db_path: str, opts_dict: dict) -> None:
+    # One thread per worker process: the pool already fills the cores, and OpenBLAS threads that
+    # the parent started before the fork would busy-wait against the other workers.
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
     try:
         import torch
 

@@ -57,6 +57,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from scenic_usd.motion._rot import yaw_matrix
 from scenic_usd.motion.clip import CONTACT_JOINTS, MotionClip
 from scenic_usd.motion.contacts import SMPL_FOOT_HEIGHTS, foot_contacts
 
@@ -169,14 +170,9 @@ def canonical_frame(clip: MotionClip, positions: np.ndarray | None = None) -> tu
     return (float(c[0]), float(c[1])), float(yaw)
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def to_frame(clip: MotionClip, centre, yaw: float, z0: float = 0.0) -> MotionClip:
     """The clip expressed in a frame at (centre, z0) turned by ``yaw``: p' = Rz(-yaw) (p - (cx, cy, z0))."""
-    r = _rz(-yaw)
+    r = yaw_matrix(-yaw)
     out = clip.copy()
     out.root_pos = (clip.root_pos - np.array([centre[0], centre[1], z0])) @ r.T
     rot = clip.local_rot.copy()

@@ -114,6 +114,7 @@ from scenic_usd.body.skeleton import SMPL22
 from scenic_usd.data.fitting import sole_points
 from scenic_usd.data.objects import Box, ObjectTrack
 from scenic_usd.errors import InputError
+from scenic_usd.motion._rot import wrap_angle, yaw_matrix
 from scenic_usd.motion.clip import MotionClip
 from scenic_usd.motion.labels import PHRASES, label_segments, stand_frames
 from scenic_usd.motion.smpl_params import load_amass
@@ -590,15 +591,6 @@ def samp_segments_from_motion(clip: MotionClip, positions: np.ndarray | None = N
 # --------------------------------------------------------------------------- objects
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _wrap(a: float) -> float:
-    return float((a + math.pi) % (2 * math.pi) - math.pi)
-
-
 class _Proxy:
     """The default proxy's surface points sorted by joint (one slice per joint), float32."""
 
@@ -697,7 +689,7 @@ def _facing(pos: np.ndarray) -> float:
 def _box(origin, r, x0, x1, y0, y1, z0, z1, yaw, kind) -> Box:
     c = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]) @ r + origin
     return Box((float(c[0]), float(c[1]), float((z0 + z1) / 2)),
-               (float((x1 - x0) / 2), float((y1 - y0) / 2), float(max((z1 - z0) / 2, 0.005))), _wrap(yaw), kind)
+               (float((x1 - x0) / 2), float((y1 - y0) / 2), float(max((z1 - z0) / 2, 0.005))), wrap_angle(yaw), kind)
 
 
 def _seat(pos, rot, frames, floor: float, kind: str | None) -> tuple[list[Box], dict]:
@@ -705,7 +697,7 @@ def _seat(pos, rot, frames, floor: float, kind: str | None) -> tuple[list[Box], 
     fr = _even(frames)
     yaw = _facing(pos[fr])
     origin = np.array([*pos[fr, _PELVIS, :2].mean(axis=0), 0.0])
-    r = _rz(-yaw)
+    r = yaw_matrix(-yaw)
     pts, idx = px.pose(rot, pos, fr, (_PELVIS, _L_HIP, _R_HIP, *_BACK, *_LOWER_LEGS))
     sub = px.joint[idx]
     local = (pts - origin.astype(np.float32)) @ r.T.astype(np.float32)  # seat frame: x forward, y left, z up
@@ -751,7 +743,7 @@ def _lie(pos, rot, frames, floor: float) -> tuple[list[Box], dict]:
     d = (d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)).mean(axis=0)
     yaw = math.atan2(d[1], d[0]) if np.linalg.norm(d) > 1e-6 else _facing(pos[fr])
     origin = np.array([*pos[fr, _PELVIS, :2].mean(axis=0), 0.0])
-    r = _rz(-yaw)
+    r = yaw_matrix(-yaw)
     pts, idx = px.pose(rot, pos, fr, tuple(k for k in range(22) if k not in _FOREARMS))
     sub = px.joint[idx]
     local = (pts - origin.astype(np.float32)) @ r.T.astype(np.float32)

@@ -20,10 +20,11 @@ rows are all zero (``kind_id`` 0 = ``none``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from scenic_usd.motion._rot import wrap_angle, yaw_matrix
 
 __all__ = ["Box", "ObjectTrack", "BOX_KINDS", "TERRAIN_KINDS", "MAX_BOXES", "pack_boxes", "unpack_boxes",
            "transform_boxes", "mirror_boxes", "rasterize", "box_top", "points_in_box"]
@@ -92,31 +93,22 @@ def unpack_boxes(rows: np.ndarray) -> list[Box]:
     return [Box.from_row(r) for r in np.asarray(rows) if int(round(float(r[7]))) != 0]
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def transform_boxes(boxes: list[Box], centre, yaw: float, z0: float = 0.0) -> list[Box]:
     """Boxes in the frame of ``fitting.to_frame``: p' = Rz(-yaw) (p - (cx, cy, z0)), yaw' = yaw_b - yaw."""
-    r = _rz(-yaw)
+    r = yaw_matrix(-yaw)
     off = np.array([centre[0], centre[1], z0])
-    return [Box(tuple(float(v) for v in r @ (np.asarray(b.centre) - off)), b.half, _wrap(b.yaw - yaw), b.kind)
+    return [Box(tuple(float(v) for v in r @ (np.asarray(b.centre) - off)), b.half, wrap_angle(b.yaw - yaw), b.kind)
             for b in boxes]
 
 
 def mirror_boxes(boxes: list[Box]) -> list[Box]:
     """y -> -y (``MotionClip.mirror``): centre y negated, yaw negated."""
-    return [Box((b.centre[0], -b.centre[1], b.centre[2]), b.half, _wrap(-b.yaw), b.kind) for b in boxes]
-
-
-def _wrap(a: float) -> float:
-    return float((a + math.pi) % (2 * math.pi) - math.pi)
+    return [Box((b.centre[0], -b.centre[1], b.centre[2]), b.half, wrap_angle(-b.yaw), b.kind) for b in boxes]
 
 
 def points_in_box(points: np.ndarray, box: Box, margin: float = 0.0) -> np.ndarray:
     """(N,) bool: points (N, 3) inside the box grown by ``margin`` on every side."""
-    p = (np.asarray(points, dtype=np.float64) - np.asarray(box.centre)) @ _rz(box.yaw)  # into box axes
+    p = (np.asarray(points, dtype=np.float64) - np.asarray(box.centre)) @ yaw_matrix(box.yaw)  # into box axes
     return np.all(np.abs(p) <= np.asarray(box.half) + margin, axis=-1)
 
 

@@ -87,7 +87,9 @@ import numpy as np
 
 from scenic_usd.data.fitting import clean_contacts, fit_contacts, sole_points
 from scenic_usd.data.objects import Box, ObjectTrack, points_in_box
+from scenic_usd.motion._rot import yaw_matrix
 from scenic_usd.motion.clip import MotionClip
+from scenic_usd.motion.labels import mask_runs
 
 __all__ = ["floor_height", "on_floor", "stance_samples", "fit_obstacles", "unique_boxes", "obstacle_frames",
            "obstacle_report", "terrain_under", "lafan_family", "lafan_features", "lafan_frame_labels",
@@ -174,11 +176,6 @@ def _clusters(q: np.ndarray, min_samples: int) -> np.ndarray:
             m = core[pairs[:, a]] & ~core[pairs[:, b]]
             labels[pairs[m, b]] = labels[pairs[m, a]]
     return labels
-
-
-def _rz2(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s], [s, c]])
 
 
 def _facing(pos: np.ndarray) -> np.ndarray:
@@ -403,7 +400,7 @@ def fit_obstacles(clip: MotionClip, min_height: float = 0.12, margin: float = 0.
     boxes, cores, supports = [], [], []
     for (top, sel), yaw in zip(clusters, yaws):
         xy = pts[sel, :2]
-        r = _rz2(yaw)
+        r = yaw_matrix(yaw)[:2, :2]
         uv = xy @ r  # box axes (R^T xy for row vectors)
         mn, mx = uv.min(0), uv.max(0)
         boxes.append((top, yaw, mn - margin, mx + margin))
@@ -412,7 +409,7 @@ def fit_obstacles(clip: MotionClip, min_height: float = 0.12, margin: float = 0.
 
     # ---- conflicts with the first (largest) boxes: sole points of the whole clip, body points near
     def make(top, yaw, lo, hi):
-        c = _rz2(yaw) @ ((lo + hi) / 2)
+        c = yaw_matrix(yaw)[:2, :2] @ ((lo + hi) / 2)
         return Box((float(c[0]), float(c[1]), top / 2),
                    (float((hi[0] - lo[0]) / 2), float((hi[1] - lo[1]) / 2), top / 2), yaw, "obstacle")
 
@@ -457,7 +454,7 @@ def fit_obstacles(clip: MotionClip, min_height: float = 0.12, margin: float = 0.
     for b, (top, yaw, lo, hi) in enumerate(boxes):
         cp = np.concatenate(conf_pts[b]) if conf_pts[b] else np.zeros((0, 3))
         cf = np.concatenate(conf_frame[b]) if conf_frame[b] else np.zeros(0, dtype=np.int64)
-        r = _rz2(yaw)
+        r = yaw_matrix(yaw)[:2, :2]
         own_uv = pts[supports[b], :2] @ r
         hard = np.concatenate([floor_pts] + [pts[supports[o]] for o in range(len(boxes)) if boxes[o][0] < top - dz])
         lo1, hi1 = _shrink_hard(lo, hi, own_uv, hard[:, :2] @ r, eps=0.005)
@@ -470,7 +467,7 @@ def fit_obstacles(clip: MotionClip, min_height: float = 0.12, margin: float = 0.
         # penetration left: conflicts inside the final box by more than tol
         m = _conflicts(bx, cp, tol) if len(cp) else np.zeros(0, dtype=bool)
         if m.any():
-            local = (cp[m, :2] - np.asarray(bx.centre[:2])) @ _rz2(bx.yaw)
+            local = (cp[m, :2] - np.asarray(bx.centre[:2])) @ yaw_matrix(bx.yaw)[:2, :2]
             d = np.minimum(np.min(np.asarray(bx.half[:2]) - np.abs(local), axis=1), bx.top - cp[m, 2])
             pen_frames.append(np.unique(cf[m][d > tol]))
             pen_depth[b] = float(d.max()) if (d > tol).any() else 0.0
@@ -683,17 +680,9 @@ def _smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     return gaussian_filter1d(np.asarray(x, dtype=np.float64), sigma=max(sigma, 1e-3), axis=0, mode="nearest")
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    m = np.asarray(mask, dtype=bool)
-    if not m.any():
-        return []
-    d = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
-
-
 def _min_run(mask: np.ndarray, n: int) -> np.ndarray:
     out = np.zeros_like(mask, dtype=bool)
-    for a, b in _runs(mask):
+    for a, b in mask_runs(mask):
         if b - a >= n:
             out[a:b] = True
     return out
@@ -807,7 +796,7 @@ def lafan_frame_labels(clip: MotionClip, family: str | None = None, tracks: list
     lab[v < 0.15] = "stand"
     lab[(v > 2.0) | ((v > 0.6) & (air_frac > 0.3))] = "run"  # walking: feet off the ground ~0 % of the time
     jump = np.zeros(t, dtype=bool)
-    for a, b in _runs(_min_run(f["airborne"] & upright, int(round(0.2 * fps)))):
+    for a, b in mask_runs(_min_run(f["airborne"] & upright, int(round(0.2 * fps)))):
         if f["feet"][a:b].max() >= 0.15:  # both feet well off the floor (a run's flight skims it)
             jump[a:b] = True
     lab[_dilate(jump, int(round(0.1 * fps)))] = "jump"
@@ -844,7 +833,7 @@ def lafan_frame_labels(clip: MotionClip, family: str | None = None, tracks: list
 
     # falls and get-ups: sustained vertical movement between upright and the floor
     fast = np.abs(f["vz"]) > 0.3
-    for a, b in _runs(_close(fast, int(round(0.2 * fps)))):
+    for a, b in mask_runs(_close(fast, int(round(0.2 * fps)))):
         a0 = max(a - int(0.2 * fps), 0)
         b0 = min(b + int(0.2 * fps), t)
         h0, h1 = h[a0:a0 + 3].mean(), h[b0 - 3:b0].mean()

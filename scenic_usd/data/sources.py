@@ -449,13 +449,12 @@ def _load_stairs(spec: ClipSpec, fps: float, min_frames: int):
     from scenic_usd.data import stairs
     from scenic_usd.data.fitting import to_frame
     from scenic_usd.data.obstacles import floor_height
-    from scenic_usd.motion.labels import label_segments, stand_frames
+    from scenic_usd.motion.labels import mask_runs, stand_frames
     from scenic_usd.motion.style_texts import STYLES
 
     _, walk, info = _retarget_source(spec, fps)
     moving = ~stand_frames(walk.root_pos, walk.fps)
-    runs = [(a, b) for a, b, m in label_segments(moving.astype(str)) if m == "True"]
-    a, b = max(runs, key=lambda r: r[1] - r[0], default=(0, 0))
+    a, b = max(mask_runs(moving), key=lambda r: r[1] - r[0], default=(0, 0))
     if b - a < min_frames:
         raise InputError(spec.path, f"no walking stretch of {min_frames} frames to put on stairs")
     mid = (a + b) // 2

@@ -89,6 +89,7 @@ from scenic_usd.body.skeleton import SMPL22
 from scenic_usd.data.fitting import SOLE_HEIGHTS, fit_contacts, sole_points
 from scenic_usd.data.objects import MAX_BOXES, TERRAIN_KINDS, Box, box_top
 from scenic_usd.motion.clip import CONTACT_JOINTS, MotionClip
+from scenic_usd.motion.labels import mask_runs
 from scenic_usd.motion.contacts import foot_contacts
 
 __all__ = ["STAIR_TEXTS", "STAIR_LABEL", "FOOT_POINT_NAMES", "make_stairs", "stair_edges", "stair_height_fn",
@@ -181,12 +182,6 @@ def _height_fn(terrain, floor: float):
 # --------------------------------------------------------------------------- the walk
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(d[::2], d[1::2])]
-
-
 def detect_stances(clip: MotionClip, positions: np.ndarray | None = None, speed: float = 0.25, height: float = 0.06,
                    min_frames: int = 3, max_gap: int = 2) -> dict[str, list[tuple[int, int]]]:
     """Stance runs [a, b) per foot ("left", "right") of a walk on flat ground (see the module doc)."""
@@ -199,12 +194,12 @@ def detect_stances(clip: MotionClip, positions: np.ndarray | None = None, speed:
     for side in SIDES:
         h, t = _SOLE_COLS[side]
         m = c[:, h] | c[:, t]
-        runs = _runs(m)
+        runs = mask_runs(m)
         for (a0, b0), (a1, b1) in zip(runs[:-1], runs[1:]):  # close short gaps
             if a1 - b0 <= max_gap:
                 m[b0:a1] = True
         # a run cut by a clip end counts whatever its length: it is a landing or a push-off
-        out[side] = [(a, b) for a, b in _runs(m) if b - a >= min_frames or a == 0 or b == len(m)]
+        out[side] = [(a, b) for a, b in mask_runs(m) if b - a >= min_frames or a == 0 or b == len(m)]
     return out
 
 
@@ -611,7 +606,7 @@ def warp_onto_stairs(clip: MotionClip, terrain, *, floor: float = 0.0, clearance
         # a surface higher than the lower of the two treads it goes between (so not on flat ground)
         env = np.zeros(t_len)
         low = soles[:, cols, 2].min(axis=1) < ground0 + 0.03  # a swing cut by a clip end at a foot near the floor
-        for a, b in _runs(~in_stance):
+        for a, b in mask_runs(~in_stance):
             tt = frames[a:b]
             p = p_all[a:b] + np.stack([x[a:b], np.zeros(b - a), z[a:b]], axis=-1)[:, None, :]
             hp = hfun(p[..., :2])

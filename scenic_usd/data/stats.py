@@ -73,7 +73,7 @@ def _groups(meta: dict, classes: list[str]) -> dict:
 
     groups = {"classes": {c: {"minutes": 0.0, "windows": 0} for c in classes}, "sources": {}, "styles": {}}
     for c in meta.get("clips", {}).values():
-        if c.get("error") or not c.get("frames"):
+        if c.get("error") or not c.get("windows"):  # only motion that reaches the training windows
             continue
         for cls, n in (c.get("class_frames") or {}).items():
             groups["classes"].setdefault(cls, {"minutes": 0.0, "windows": 0})["minutes"] += n / FPS / 60.0

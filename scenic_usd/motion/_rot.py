@@ -7,6 +7,17 @@ import numpy as np
 from scenic_usd.body.rotations import matrix_to_quaternion, quaternion_slerp, quaternion_to_matrix
 
 
+def yaw_matrix(angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` radians about +Z (x towards y)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` in [-pi, pi)."""
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
 def resample_times(num_frames: int, fps: float, new_fps: float) -> tuple[np.ndarray, np.ndarray]:
     """Source frame times and the new sample times covering the same span.
 

@@ -55,7 +55,7 @@ from scenic_usd.io.compressed import read_bytes
 
 __all__ = ["CLASSES", "OTHER", "LABELS", "OTHER_TEXT", "STAND_SPEED", "CLIP_DESCRIPTIONS", "PFNN_GAIT_COLUMNS", "PFNN_TO_CLASS", "CLIP_RULES", "UAL_CLIPS", "UAL_SKIP", "COVERAGE", "MISSING_CLASSES", "PHRASES",
            "read_pfnn_gait", "pfnn_frame_labels", "find_pfnn_gait", "clip_label", "text_for", "frame_texts",
-           "label_segments", "coverage_seconds", "clip_description", "clip_labels", "stand_frames"]
+           "label_segments", "mask_runs", "coverage_seconds", "clip_description", "clip_labels", "stand_frames"]
 
 CLASSES = ("stand", "walk", "run", "crouch", "climb", "jump", "hop", "balance", "zombie", "push",
            "sit", "lie", "crawl", "turn", "wave")
@@ -314,6 +314,12 @@ def label_segments(labels: np.ndarray) -> list[tuple[int, int, str]]:
     starts = np.concatenate([[0], cut])
     ends = np.concatenate([cut, [labels.size]])
     return [(int(a), int(b), str(labels[a])) for a, b in zip(starts, ends)]
+
+
+def mask_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of True in a (T,) bool mask as (start, end exclusive)."""
+    d = np.diff(np.concatenate([[0], np.asarray(mask, dtype=bool).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
 def frame_texts(labels: np.ndarray, rng=None) -> np.ndarray:
