@@ -54,6 +54,7 @@ class GenerateOptions:
     max_segments: int = 40
     model: str | os.PathLike | None = None  # folder with model.safetensors + config.json
     body_model: str | os.PathLike | None = None  # a user's SMPL model file (.npz or .pkl)
+    plan: bool = True  # walk around obstacles along a planned path (scene.planner); False: straight lines
 
     @property
     def denoising_steps(self) -> int:
@@ -157,6 +158,19 @@ def check_scene(goals: list[Goal], start: CharacterStart, surface) -> None:
         raise InputError(where, f"character start ({x:.2f}, {y:.2f}, {z:.2f}) is off the walkable surface")
 
 
+def plan_route(goals: list[Goal], start: CharacterStart, surface):
+    """The navigation grid of the surface, after checking that a path leads from the start
+    through every goal in order (``scene.planner``); a goal with none is refused by name."""
+    from scenic_usd.scene.planner import PLAN_SNAP_M, NavGrid, plan_path
+
+    grid = NavGrid.from_surface(surface)
+    here, where = start.position, str(CHARACTER)
+    for g in goals:
+        plan_path(grid, here, g.position, start_name=where, goal_name=g.name, snap=PLAN_SNAP_M)
+        here, where = g.position, g.name
+    return grid
+
+
 def read_scene(stage: Usd.Stage) -> tuple[list[Goal], CharacterStart, "SurfaceField"]:
     """What generation reads from a stage: its goals, the character start and the walkable
     surface, checked with :func:`check_scene` (``eval`` reads stages the same way)."""
@@ -197,6 +211,7 @@ def generate(
         raise InputError("stage", "an in-memory stage cannot be written; pass write=False or save it first")
     goals, start, surface = read_scene(stage)
 
+    planner = plan_route(goals, start, surface) if options.plan else None  # refuses unreachable goals first
     loaded = loaded or load_generator(options.model, text_encoder)
     pipe = loaded.pipeline
     base_seed = start.seed if options.seed is None else options.seed
@@ -214,7 +229,7 @@ def generate(
     for k in range(options.samples):
         seed = base_seed + k
         res = pipe(goals, surface=surface, start=start.position, start_heading_deg=start.heading_deg,
-                   config=rollout, seed=seed,
+                   config=rollout, seed=seed, planner=planner,
                    progress=(lambda ev, k=k: progress(k, ev)) if progress else None)
         samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
                               res.goal_index, list(res.reached)))

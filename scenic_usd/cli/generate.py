@@ -23,9 +23,11 @@ from scenic_usd.generate import GenerateOptions, generate
 @click.option("--max-segments", type=int, default=40, show_default=True, help="Stop after this many 1-second segments.")
 @click.option("--model", default=None, help="Model folder (model.safetensors + config.json); default: the shipped model.")
 @click.option("--body-model", default=None, help="Your SMPL model file (.npz or .pkl) for a real skinned mesh.")
+@click.option("--plan/--no-plan", default=True, show_default=True,
+              help="Walk around furniture and walls along a planned path; --no-plan aims straight at each goal.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, text_guidance, max_segments, model,
-                 body_model, as_json):
+                 body_model, plan, as_json):
     """Generate motion toward the stage's goals and write it back as UsdSkel layers.
 
     \b
@@ -44,7 +46,7 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
 
     options = GenerateOptions(samples=samples, seed=seed, sampler=sampler, steps=steps, guidance=guidance,
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
-                              body_model=body_model)
+                              body_model=body_model, plan=plan)
     options.check()
     n_steps = options.denoising_steps
     # The bar counts denoising steps; its total assumes every sample runs all segments, so

@@ -85,6 +85,23 @@ def body_constants() -> dict:
     }
 
 
+def _planned_subgoal(planner, cur, goal, reach: float):
+    """(x, y, support z, heading) one reach along the planned path, or None (no planner, or no
+    path from where the character stands now, e.g. it cut a corner into an obstacle's margin:
+    that segment then aims straight at the goal)."""
+    if planner is None:
+        return None
+    from scenic_usd.scene.planner import PLAN_SNAP_M, PlanningError, plan_path
+
+    xy = cur[:2].detach().cpu().numpy().astype(np.float64)
+    try:
+        path = plan_path(planner, xy, goal.position, goal_heading=math.radians(goal.heading_deg),
+                         goal_name=goal.name, snap=PLAN_SNAP_M)
+    except PlanningError:
+        return None
+    return path.next_subgoal(xy, reach)
+
+
 @dataclass
 class RolloutConfig:
     sampler: str = "ddpm"  # "ddpm" (all schedule steps) or "ddim"
@@ -179,6 +196,7 @@ class ScenicPipeline:
         seed_motion: dict | None = None,
         config: RolloutConfig | None = None,
         progress: Callable[[ProgressEvent], None] | None = None,
+        planner=None,
         **overrides,
     ) -> GenerationResult:
         """Generate motion visiting ``goals`` in order.
@@ -186,8 +204,10 @@ class ScenicPipeline:
         surface: a ``SurfaceField`` (or anything with ``height_below``), or None for flat
         ground at the start's height. start: ground position (x, y, z) of the character;
         seed_motion: optional dict with ``root_pos`` (F, 3) and ``local_rot`` (F, 22, 3, 3)
-        (and ``contacts`` (F, 4)), F >= 10, replacing the standing start. ``overrides`` set
-        ``RolloutConfig`` fields.
+        (and ``contacts`` (F, 4)), F >= 10, replacing the standing start. planner: a
+        ``scene.planner.NavGrid``: each segment's sub-goal is then one reach along a path planned
+        from where the character is (None: along the straight line to the goal). ``overrides``
+        set ``RolloutConfig`` fields.
         """
         cfg = replace(config or RolloutConfig(), **overrides)
         goals = list(goals)
@@ -242,7 +262,13 @@ class ScenicPipeline:
             reach = cfg.reach_m if cfg.reach_m is not None else self.bundle.reach_for(new_emb[0].cpu().numpy())
             dvec = gxy - cur[:2]
             dist = float(dvec.norm())
-            if dist > reach:
+            planned = _planned_subgoal(planner, cur, g, reach)
+            if planned is not None:  # along the path around obstacles (scene.planner), re-planned here
+                sub_xy = torch.tensor(planned[:2], dtype=torch.float32, device=dev)
+                sub_h, sub_z = float(planned[3]), float(planned[2])
+                if np.allclose(planned[:2], g.position[:2], atol=1e-4):  # the final approach: the goal itself
+                    sub_z = float(g.position[2])
+            elif dist > reach:
                 sub_xy = cur[:2] + dvec / dist * reach
                 sub_h = math.atan2(float(dvec[1]), float(dvec[0]))
                 a = reach / dist

@@ -383,6 +383,12 @@ class PlannedPath:
         return np.array([g[0], g[1], g[2], float(final_heading)])
 
 
+# A goal (or the character) may stand closer to furniture or a wall than the body radius (a
+# goal beside the sofa it names): its path then joins the nearest standable cell within this
+# distance and the final approach walks the rest.
+PLAN_SNAP_M = 0.75
+
+
 def plan_path(
     grid: NavGrid,
     start,

@@ -1,0 +1,62 @@
+"""``generate`` follows a planned path (issue 20, item 2): around a 1 m box with the shipped
+model, straight at the goal with ``--no-plan``, and unreachable goals refused up front."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from scenic_usd.errors import InputError
+from scenic_usd.generate import GenerateOptions, generate
+from scenic_usd.goal import Goal
+from scenic_usd.stage.contract import open_stage, save_stage
+from scenic_usd.stage.goals import add_goal, clear_goals
+
+BOX = ((0.0, 0.0), (1.0, 1.0), 1.0)  # centre xy, size xy, height: right on the straight line
+
+
+def _stage(cli, tmp_path, goal):
+    floor = trimesh.creation.box((10.0, 6.0, 0.2))
+    floor.apply_translation((0.0, 0.0, -0.1))
+    (cx, cy), (sx, sy), h = BOX
+    box = trimesh.creation.box((sx, sy, h))
+    box.apply_translation((cx, cy, h / 2))
+    mesh = tmp_path / "scene.ply"
+    trimesh.util.concatenate([floor, box]).export(mesh)
+    out = tmp_path / "scene.usda"
+    res = cli("convert", mesh, "--format", "mesh", "-o", out, "--start", "-3,0,0,0")
+    assert res.exit_code == 0, res.output
+    stage = open_stage(out)
+    clear_goals(stage)
+    add_goal(stage, goal)
+    save_stage(stage)
+    return out
+
+
+def _in_box(xy, margin=0.0):
+    (cx, cy), (sx, sy), _ = BOX
+    return (np.abs(xy[:, 0] - cx) < sx / 2 + margin) & (np.abs(xy[:, 1] - cy) < sy / 2 + margin)
+
+
+@pytest.mark.slow
+def test_walks_around_a_box_and_crosses_it_without_the_plan(cli, tmp_path):
+    path = _stage(cli, tmp_path, Goal((3.0, 0.0, 0.0), 0.0, "a person walks forward"))
+    planned = generate(path, GenerateOptions(sampler="ddim", steps=10, max_segments=10, seed=0), write=False)
+    root = planned.samples[0].root_pos
+    assert planned.samples[0].reached == [True]
+    assert not _in_box(root[:, :2], margin=0.15).any()  # the pelvis keeps clear of the box
+    straight = generate(path, GenerateOptions(sampler="ddim", steps=10, max_segments=10, seed=0, plan=False),
+                        write=False)
+    assert _in_box(straight.samples[0].root_pos[:, :2]).any()  # today's straight line runs into it
+
+
+def test_a_goal_on_top_of_the_box_is_refused_before_anything_is_written(cli, tmp_path):
+    path = _stage(cli, tmp_path, Goal((0.0, 0.0, 1.0), 0.0, "stand on the box"))
+    out = tmp_path / "shot.usda"
+    res = cli("generate", path, "-o", out, "--sampler", "ddim", "--steps", "2", "--max-segments", "1")
+    assert res.exit_code == 2 and not out.exists()
+    errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]  # (after the progress bar)
+    assert len(errors) == 1 and errors[0].startswith("error: /World/Goals/") and "no walkable path" in errors[0]
+    with pytest.raises(InputError):
+        generate(path, GenerateOptions(sampler="ddim", steps=2, max_segments=1), write=False)
