@@ -9,3 +9,12 @@ __version__ = "0.1.0"
 from scenic_usd import schemas as _schemas  # noqa: E402
 
 _schemas.register()
+
+
+def __getattr__(name: str):
+    # ``scenic_usd.generate(stage, ...)`` without importing torch at ``import scenic_usd``
+    if name == "generate":
+        import importlib
+
+        return importlib.import_module("scenic_usd.generate")
+    raise AttributeError(f"module 'scenic_usd' has no attribute {name!r}")

@@ -18,7 +18,9 @@ import hashlib
 import math
 import os
 import shutil
+import sys
 import tempfile
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -288,3 +290,15 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
             shutil.rmtree(old, ignore_errors=True)
     result.written = written
     result.sample_layers = final_layers
+
+
+class _CallableModule(types.ModuleType):
+    """The README's in-process call ``scenic_usd.generate(stage, ...)``: the package attribute
+    ``generate`` is this module (Python binds submodules to their package), so the module itself
+    calls :func:`generate`."""
+
+    def __call__(self, *args, **kwargs):
+        return generate(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

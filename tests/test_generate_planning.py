@@ -60,3 +60,11 @@ def test_a_goal_on_top_of_the_box_is_refused_before_anything_is_written(cli, tmp
     assert len(errors) == 1 and errors[0].startswith("error: /World/Goals/") and "no walkable path" in errors[0]
     with pytest.raises(InputError):
         generate(path, GenerateOptions(sampler="ddim", steps=2, max_segments=1), write=False)
+
+
+def test_the_documented_in_process_call_works(tmp_path):
+    import scenic_usd
+
+    assert callable(scenic_usd.generate) and scenic_usd.generate.GenerateOptions is GenerateOptions
+    with pytest.raises(InputError, match="missing.usda"):
+        scenic_usd.generate(tmp_path / "missing.usda", GenerateOptions(plan=False), write=False)
