@@ -68,3 +68,16 @@ def test_the_documented_in_process_call_works(tmp_path):
     assert callable(scenic_usd.generate) and scenic_usd.generate.GenerateOptions is GenerateOptions
     with pytest.raises(InputError, match="missing.usda"):
         scenic_usd.generate(tmp_path / "missing.usda", GenerateOptions(plan=False), write=False)
+
+
+def test_on_the_stairs_sample_the_route_goes_up_the_stairs():
+    from conftest import SAMPLES
+    from scenic_usd.generate import plan_route, read_scene
+    from scenic_usd.scene.planner import plan_path
+
+    goals, start, surface = read_scene(open_stage(SAMPLES / "stairs.usda"))
+    grid = plan_route(goals, start, surface)  # every goal reachable
+    path = plan_path(grid, start.position, goals[0].position)
+    z = path.points[:, 2]
+    assert z[-1] - z[0] > 0.5 and np.all(np.diff(z) > -0.01)  # climbs, never down on the way up
+    assert path.length < 1.2 * np.linalg.norm(np.subtract(goals[0].position[:2], start.position[:2]))
