@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # torch loads only when a model does
 
 DEFAULT_MODEL = Path(scenic_usd.__file__).resolve().parent / "assets" / "scenic_default"
 MAX_GOAL_HOVER_M = 0.5  # a goal may float this far above the surface below it (an action's target)
+ROUTE_LIFT_M = 0.02  # the planned path's guide curve floats this far above the surface, so it shows
 
 
 @dataclass
@@ -93,6 +94,7 @@ class GenerateResult:
     model_hash: str
     written: Path | None = None  # the root layer that composes the samples
     sample_layers: list[Path] = field(default_factory=list)
+    route: np.ndarray | None = None  # (N, 3) the planned path through every goal, the stage's axes and units
 
     def to_dict(self) -> dict:
         return {
@@ -161,16 +163,17 @@ def check_scene(goals: list[Goal], start: CharacterStart, surface) -> None:
 
 
 def plan_route(goals: list[Goal], start: CharacterStart, surface):
-    """The navigation grid of the surface, after checking that a path leads from the start
-    through every goal in order (``scene.planner``); a goal with none is refused by name."""
+    """(navigation grid, (N, 3) route): a path from the start through every goal in order
+    (``scene.planner``), metres, Z up; a goal that no path reaches is refused by name."""
     from scenic_usd.scene.planner import PLAN_SNAP_M, NavGrid, plan_path
 
     grid = NavGrid.from_surface(surface)
     here, where = start.position, str(CHARACTER)
+    legs = []
     for g in goals:
-        plan_path(grid, here, g.position, start_name=where, goal_name=g.name, snap=PLAN_SNAP_M)
+        legs.append(plan_path(grid, here, g.position, start_name=where, goal_name=g.name, snap=PLAN_SNAP_M).points)
         here, where = g.position, g.name
-    return grid
+    return grid, np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]])
 
 
 def read_scene(stage: Usd.Stage) -> tuple[list[Goal], CharacterStart, "SurfaceField"]:
@@ -213,7 +216,7 @@ def generate(
         raise InputError("stage", "an in-memory stage cannot be written; pass write=False or save it first")
     goals, start, surface = read_scene(stage)
 
-    planner = plan_route(goals, start, surface) if options.plan else None  # refuses unreachable goals first
+    planner, route = plan_route(goals, start, surface) if options.plan else (None, None)  # refuses unreachable goals
     loaded = loaded or load_generator(options.model, text_encoder)
     pipe = loaded.pipeline
     base_seed = start.seed if options.seed is None else options.seed
@@ -236,6 +239,10 @@ def generate(
         samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
                               res.goal_index, list(res.reached)))
     result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash)
+    if route is not None:
+        from scenic_usd.stage.contract import StageFrame
+
+        result.route = StageFrame.of(stage).from_internal(route + [0.0, 0.0, ROUTE_LIFT_M])
     if write:
         _write(result, stage_path, Path(output) if output else None, options)
     return result
@@ -279,7 +286,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
             created = run_dir
         final_layers = [run_dir / f"{sample_name(i)}.usdc" for i in range(len(result.samples))]
         frames = max(len(s.root_pos) for s in result.samples)
-        written = compose_samples(stage_path, final_layers, frames, output_path=output)
+        written = compose_samples(stage_path, final_layers, frames, output_path=output, guide=result.route)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         if created is not None:  # not referenced by any stage yet

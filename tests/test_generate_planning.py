@@ -76,8 +76,33 @@ def test_on_the_stairs_sample_the_route_goes_up_the_stairs():
     from scenic_usd.scene.planner import plan_path
 
     goals, start, surface = read_scene(open_stage(SAMPLES / "stairs.usda"))
-    grid = plan_route(goals, start, surface)  # every goal reachable
+    grid, route = plan_route(goals, start, surface)  # every goal reachable
     path = plan_path(grid, start.position, goals[0].position)
     z = path.points[:, 2]
     assert z[-1] - z[0] > 0.5 and np.all(np.diff(z) > -0.01)  # climbs, never down on the way up
     assert path.length < 1.2 * np.linalg.norm(np.subtract(goals[0].position[:2], start.position[:2]))
+    assert np.allclose(route[0, :2], start.position[:2], atol=0.05) and len(route) >= len(path.points)
+
+
+def test_the_plan_is_part_of_the_shot_and_the_preview(cli, tmp_path):
+    from pxr import Usd, UsdGeom
+
+    from scenic_usd.preview.scene import load_preview
+    from scenic_usd.stage.validate import ERROR, validate_stage
+
+    path = _stage(cli, tmp_path, Goal((3.0, 0.0, 0.0), 0.0, "a person walks forward"))
+    shot = tmp_path / "shot.usda"
+    generate(path, GenerateOptions(sampler="ddim", steps=2, max_segments=1), output=shot)
+    stage = Usd.Stage.Open(str(shot))
+    assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []
+    prim = stage.GetPrimAtPath("/World/Character/PlannedPath")
+    curve = UsdGeom.BasisCurves(prim)
+    assert UsdGeom.Imageable(prim).ComputePurpose() == UsdGeom.Tokens.guide
+    assert UsdGeom.Xformable(prim).GetResetXformStack() and curve.GetTypeAttr().Get() == "linear"
+    pts = np.asarray(curve.GetPointsAttr().Get())
+    assert np.allclose(pts[0, :2], [-3.0, 0.0], atol=0.05) and np.allclose(pts[-1, :2], [3.0, 0.0], atol=0.05)
+    assert not _in_box(pts[:, :2], margin=0.2).any()  # around the box, with the body radius
+    guides = load_preview(shot).guides
+    assert len(guides) == 1 and np.allclose(guides[0], pts, atol=1e-5)
+    generate(path, GenerateOptions(sampler="ddim", steps=2, max_segments=1, plan=False), output=shot)
+    assert not Usd.Stage.Open(str(shot)).GetPrimAtPath("/World/Character/PlannedPath")  # no plan, no guide

@@ -154,6 +154,7 @@ class Previewer:
         self._static_actors: list = []
         self._overlay = None
         self._add_scene()
+        self._add_guides()
         self._add_goals()
         self._add_character()
         self._text = self.plotter.add_text("", position="upper_left", font_size=self._font, color="black")
@@ -190,6 +191,14 @@ class Previewer:
         mapper would never read its data at all)."""
         self._static_actors.append(actor)
         return actor
+
+    def _add_guides(self) -> None:
+        """The shot's planned path (``stage.motion_layers.PlannedPath``) as a thin orange tube."""
+        from scenic_usd.stage.motion_layers import GUIDE_COLOR
+
+        for pts in self.data.guides:
+            line = pv.lines_from_points(np.asarray(pts, np.float64))
+            self._static(self.plotter.add_mesh(line.tube(radius=0.015), color=GUIDE_COLOR))
 
     def _add_goals(self) -> None:
         goals = self.data.goals

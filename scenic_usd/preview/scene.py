@@ -111,6 +111,7 @@ class PreviewData:
     sample: str | None  # the selected motionSample variant
     samples: list[str]  # every variant of the set
     decimated: str = ""  # what was simplified for the preview, in words
+    guides: list[np.ndarray] = field(default_factory=list)  # (N, 3) polylines: planned paths (BasisCurves guides)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds of scene, goals, character start and trajectory."""
@@ -183,7 +184,27 @@ def load_preview(path: str | os.PathLike, sample: int | None = None,
     motion = read_motion(stage, frame)
     if motion is not None:
         motion.ground = _ground_under(stage, motion.pelvis)
-    return PreviewData(str(Path(path)), meshes, clouds, goals, start, motion, selected, names, decimated)
+    return PreviewData(str(Path(path)), meshes, clouds, goals, start, motion, selected, names, decimated,
+                       read_guides(stage, frame))
+
+
+def read_guides(stage: Usd.Stage, frame: StageFrame) -> list[np.ndarray]:
+    """World-space polylines of every BasisCurves of purpose guide (the planned path of a shot)."""
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    out = []
+    for p in stage.Traverse():
+        if not p.IsA(UsdGeom.BasisCurves) or UsdGeom.Imageable(p).ComputePurpose() != UsdGeom.Tokens.guide:
+            continue
+        curves = UsdGeom.BasisCurves(p)
+        pts = np.asarray(curves.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
+        world = np.array(cache.GetLocalToWorldTransform(p), dtype=np.float64)
+        pts = frame.to_internal(pts @ world[:3, :3] + world[3, :3])
+        start = 0
+        for n in curves.GetCurveVertexCountsAttr().Get() or [len(pts)]:
+            if n >= 2 and start + n <= len(pts):
+                out.append(pts[start:start + n])
+            start += n
+    return out
 
 
 # ---------------------------------------------------------------------- scene
