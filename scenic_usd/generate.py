@@ -171,7 +171,8 @@ def plan_route(goals: list[Goal], start: CharacterStart, surface):
     here, where = start.position, str(CHARACTER)
     legs = []
     for g in goals:
-        legs.append(plan_path(grid, here, g.position, start_name=where, goal_name=g.name, snap=PLAN_SNAP_M).points)
+        legs.append(plan_path(grid, here, g.position, max_step=g.max_step_m, start_name=where, goal_name=g.name,
+                              snap=PLAN_SNAP_M).points)
         here, where = g.position, g.name
     return grid, np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]])
 

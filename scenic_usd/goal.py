@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from scenic_usd.errors import InputError
 
 DEFAULT_TOLERANCE_M = 0.3
+DEFAULT_MAX_STEP_M = 0.25  # the planner's step height: stairs yes, tables and boxes no
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,7 @@ class Goal:
     action: str = ""
     tolerance_m: float = DEFAULT_TOLERANCE_M
     target: str = ""  # prim path of an object the action is about (a sofa to sit on)
+    max_step_m: float = DEFAULT_MAX_STEP_M  # highest step the planned path to this goal may take
     name: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -43,6 +45,9 @@ class Goal:
         object.__setattr__(self, "position", tuple(float(v) for v in self.position))
         object.__setattr__(self, "heading_deg", float(self.heading_deg))
         object.__setattr__(self, "tolerance_m", float(self.tolerance_m))
+        if not (float(self.max_step_m) > 0 and math.isfinite(float(self.max_step_m))):
+            raise InputError(where, f"max step must be a positive number of metres, got {self.max_step_m!r}")
+        object.__setattr__(self, "max_step_m", float(self.max_step_m))
 
     def to_dict(self) -> dict:
         return {
@@ -53,6 +58,7 @@ class Goal:
             "action": self.action,
             "tolerance_m": self.tolerance_m,
             "target": self.target,
+            "max_step_m": self.max_step_m,
         }
 
     @classmethod
@@ -65,6 +71,7 @@ class Goal:
                 action=str(d.get("action", "")),
                 tolerance_m=float(d.get("tolerance_m", DEFAULT_TOLERANCE_M)),
                 target=str(d.get("target", "")),
+                max_step_m=float(d.get("max_step_m", DEFAULT_MAX_STEP_M)),
                 name=str(d.get("name", "")),
             )
         except (KeyError, TypeError, ValueError) as exc:

@@ -106,3 +106,19 @@ def test_the_plan_is_part_of_the_shot_and_the_preview(cli, tmp_path):
     assert len(guides) == 1 and np.allclose(guides[0], pts, atol=1e-5)
     generate(path, GenerateOptions(sampler="ddim", steps=2, max_segments=1, plan=False), output=shot)
     assert not Usd.Stage.Open(str(shot)).GetPrimAtPath("/World/Character/PlannedPath")  # no plan, no guide
+
+
+def test_a_goal_may_allow_climbing_onto_the_box(cli, tmp_path):
+    from scenic_usd.generate import plan_route, read_scene
+    from scenic_usd.stage.goals import read_goals
+
+    path = _stage(cli, tmp_path, Goal((3.0, 0.0, 0.0), 0.0, "a person walks forward"))
+    res = cli("goals", "clear", path)
+    assert res.exit_code == 0
+    res = cli("goals", "add", path, "--at", "0,0,1", "--text", "climb onto the box", "--max-step", "1.1")
+    assert res.exit_code == 0, res.output
+    (goal,) = read_goals(open_stage(path))
+    assert goal.max_step_m == pytest.approx(1.1)
+    goals, start, surface = read_scene(open_stage(path))
+    _, route = plan_route(goals, start, surface)  # allowed now; the default 0.25 m refuses it (test above)
+    assert route[-1, 2] == pytest.approx(1.0, abs=0.05)

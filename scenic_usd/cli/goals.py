@@ -12,7 +12,7 @@ import json
 import click
 
 from scenic_usd.errors import InputError
-from scenic_usd.goal import DEFAULT_TOLERANCE_M, Goal
+from scenic_usd.goal import DEFAULT_MAX_STEP_M, DEFAULT_TOLERANCE_M, Goal
 from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage.contract import open_stage, save_stage
 
@@ -44,6 +44,9 @@ def _goal_options(f):
     f = click.option("--action", default="", help="Action on arrival: walk, sit, lie, ...")(f)
     f = click.option("--tolerance", type=float, default=DEFAULT_TOLERANCE_M, show_default=True,
                      help="Arrival radius in metres.")(f)
+    f = click.option("--max-step", "max_step", type=float, default=DEFAULT_MAX_STEP_M, show_default=True,
+                     help="Highest step (m) the planned path to this goal may take; raise it for "
+                          "'climb onto the box'.")(f)
     f = click.option("--text", default="a person walks forward", show_default=True,
                      help="Text prompt for the motion on the way to this goal.")(f)
     f = click.option("--heading", type=float, default=0.0, show_default=True,
@@ -53,21 +56,21 @@ def _goal_options(f):
     return f
 
 
-def _build_goal(stage, at, heading, text, tolerance, action, target, snap) -> Goal:
+def _build_goal(stage, at, heading, text, tolerance, action, target, snap, max_step=DEFAULT_MAX_STEP_M) -> Goal:
     position = parse_xyz(at)
     if snap:
         from scenic_usd.stage.surface import snap_to_surface
 
         position = snap_to_surface(stage, position)
     return Goal(position=position, heading_deg=heading, text=text, action=action,
-                tolerance_m=tolerance, target=target, name="--at")
+                tolerance_m=tolerance, target=target, max_step_m=max_step, name="--at")
 
 
 @goals.command("add")
 @click.argument("stage_path", metavar="STAGE")
 @_goal_options
 @click.option("--order", type=int, default=None, help="Insert at this position (default: append).")
-def add(stage_path, at, heading, text, tolerance, action, target, snap, order):
+def add(stage_path, at, heading, text, tolerance, max_step, action, target, snap, order):
     """Append a goal (or insert it with --order).
 
     \b
@@ -75,7 +78,7 @@ def add(stage_path, at, heading, text, tolerance, action, target, snap, order):
       scenic-usd goals add stairs.usda --at 4,0,0 --heading 0 --text "walk upstairs" --snap
     """
     stage = open_stage(stage_path)
-    goal = _build_goal(stage, at, heading, text, tolerance, action, target, snap)
+    goal = _build_goal(stage, at, heading, text, tolerance, action, target, snap, max_step)
     prim = stage_goals.add_goal(stage, goal, order=order)
     save_stage(stage)
     click.echo(f"added {prim.GetPath()}")
@@ -85,7 +88,7 @@ def add(stage_path, at, heading, text, tolerance, action, target, snap, order):
 @click.argument("stage_path", metavar="STAGE")
 @click.argument("prim_path", metavar="GOAL_PRIM")
 @_goal_options
-def move(stage_path, prim_path, at, heading, text, tolerance, action, target, snap):
+def move(stage_path, prim_path, at, heading, text, tolerance, max_step, action, target, snap):
     """Replace position, heading, text and action of an existing goal.
 
     \b
@@ -93,7 +96,7 @@ def move(stage_path, prim_path, at, heading, text, tolerance, action, target, sn
       scenic-usd goals move stairs.usda /World/Goals/Goal_001 --at 5,0,0 --text "hop"
     """
     stage = open_stage(stage_path)
-    goal = _build_goal(stage, at, heading, text, tolerance, action, target, snap)
+    goal = _build_goal(stage, at, heading, text, tolerance, action, target, snap, max_step)
     stage_goals.move_goal(stage, prim_path, goal)
     save_stage(stage)
     click.echo(f"moved {prim_path}")

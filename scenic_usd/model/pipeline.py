@@ -95,7 +95,8 @@ def _planned_subgoal(planner, cur, goal, reach: float):
 
     xy = cur[:2].detach().cpu().numpy().astype(np.float64)
     try:
-        path = plan_path(planner, xy, goal.position, goal_heading=math.radians(goal.heading_deg),
+        path = plan_path(planner, xy, goal.position, max_step=goal.max_step_m,
+                         goal_heading=math.radians(goal.heading_deg),
                          goal_name=goal.name, snap=PLAN_SNAP_M)
     except PlanningError:
         return None

@@ -12,13 +12,14 @@ import math
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from scenic_usd.errors import InputError
-from scenic_usd.goal import Goal
+from scenic_usd.goal import DEFAULT_MAX_STEP_M, Goal
 from scenic_usd.stage.contract import GOALS, StageFrame
 
 API = "ScenicGoalAPI"
 A_HEADING = "scenic:goal:headingDeg"
 A_ORDER = "scenic:goal:order"
 A_TOLERANCE = "scenic:goal:tolerance"
+A_MAX_STEP = "scenic:goal:maxStep"
 A_TEXT = "scenic:goal:text"
 A_ACTION = "scenic:goal:action"
 R_TARGET = "scenic:goal:target"
@@ -64,11 +65,25 @@ def read_goal(prim: Usd.Prim, frame: StageFrame | None = None) -> Goal:
             text=values[A_TEXT],
             action=str(action),
             tolerance_m=float(values[A_TOLERANCE]),
+            max_step_m=_max_step(prim),
             target=str(targets[0]) if targets else "",
             name=where,
         )
     except InputError as exc:
         raise InputError(where, exc.problem) from None
+
+
+def _max_step(prim: Usd.Prim) -> float:
+    """The goal's step limit; stages written before it existed have none: the planner's default."""
+    attr = prim.GetAttribute(A_MAX_STEP)
+    value = attr.Get() if attr else None
+    return DEFAULT_MAX_STEP_M if value is None else float(value)
+
+
+def _goal_attr(prim: Usd.Prim, name: str) -> Usd.Attribute:
+    """The attribute, created when the stage was written before the schema had it."""
+    attr = prim.GetAttribute(name)
+    return attr if attr and attr.IsDefined() else prim.CreateAttribute(name, Sdf.ValueTypeNames.Float)
 
 
 def read_goals(stage: Usd.Stage) -> list[Goal]:
@@ -148,6 +163,7 @@ def _author_goal(prim: Usd.Prim, goal: Goal, frame: StageFrame) -> None:
     xf.AddTranslateOp().Set(Gf.Vec3d(*position.tolist()))
     prim.GetAttribute(A_HEADING).Set(goal.heading_deg)
     prim.GetAttribute(A_TOLERANCE).Set(goal.tolerance_m)
+    _goal_attr(prim, A_MAX_STEP).Set(goal.max_step_m)
     prim.GetAttribute(A_TEXT).Set(goal.text)
     prim.GetAttribute(A_ACTION).Set(goal.action)
     rel = prim.GetRelationship(R_TARGET)
