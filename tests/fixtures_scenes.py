@@ -2,7 +2,8 @@
 
 A plain module (``tests/`` has no ``__init__.py``; pytest's default "prepend" import mode puts
 ``tests/`` on ``sys.path``), imported by tests as ``from fixtures_scenes import write_replica``.
-Every writer takes the folder to write into and returns a small dict of what it wrote.
+Every writer takes the folder to write into and returns a small dict of what it wrote;
+``box`` and ``merge`` build closed triangle meshes in memory (surface and planner tests).
 """
 
 from __future__ import annotations
@@ -341,3 +342,27 @@ def write_evil_pickle(path: Path, marker: Path, wrap: bool = True) -> Path:
     obj = {"poses": _Evil(str(marker)), "transes": [[0, 0, 0]]} if wrap else _Evil(str(marker))
     Path(path).write_bytes(pickle.dumps(obj, protocol=2))
     return Path(path)
+
+
+def box(lo, hi):
+    """Closed, outward-wound axis-aligned box."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    v = np.array(
+        [[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+         [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]],
+        dtype=np.float64,
+    )
+    f = np.array(
+        [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+         [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]]
+    )
+    return v, f
+
+
+def merge(*parts):
+    vs, fs, off = [], [], 0
+    for v, f in parts:
+        vs.append(v)
+        fs.append(f + off)
+        off += len(v)
+    return np.concatenate(vs), np.concatenate(fs)

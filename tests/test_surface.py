@@ -7,33 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from fixtures_scenes import box, merge
 from scenic_usd.converters import terrain
 from scenic_usd.errors import InputError
 from scenic_usd.scene.surface import SurfaceField
-
-
-def box(lo, hi):
-    """Closed, outward-wound axis-aligned box."""
-    (x0, y0, z0), (x1, y1, z1) = lo, hi
-    v = np.array(
-        [[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-         [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]],
-        dtype=np.float64,
-    )
-    f = np.array(
-        [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-         [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]]
-    )
-    return v, f
-
-
-def merge(*parts):
-    vs, fs, off = [], [], 0
-    for v, f in parts:
-        vs.append(v)
-        fs.append(f + off)
-        off += len(v)
-    return np.concatenate(vs), np.concatenate(fs)
 
 
 @pytest.fixture(scope="module")
