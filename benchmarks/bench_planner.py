@@ -18,18 +18,15 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import trimesh
 
 from scenic_usd.scene.planner import NavGrid, plan_path
 from scenic_usd.scene.surface import SurfaceField
 
 
-def _box(lo, hi):
-    (x0, y0, z0), (x1, y1, z1) = lo, hi
-    v = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], dtype=np.float64)
-    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-                  [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
-    return v, f
+def _box(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return trimesh.creation.box(hi - lo, trimesh.transformations.translation_matrix((lo + hi) / 2))
 
 
 def room() -> tuple[np.ndarray, np.ndarray]:
@@ -42,12 +39,8 @@ def room() -> tuple[np.ndarray, np.ndarray]:
         _box((6, 12, 0), (8, 13, 1.0)), _box((13, 5, 0), (15, 7, 0.45)),  # boxes (a sofa, a crate)
         _box((14, 14, 0), (16, 15, 2.0)), _box((2, 15, 0), (3, 18, 0.9)),  # a wardrobe, a bed
     ]
-    vs, fs, off = [], [], 0
-    for v, f in parts:
-        vs.append(v)
-        fs.append(f + off)
-        off += len(v)
-    return np.concatenate(vs), np.concatenate(fs)
+    mesh = trimesh.util.concatenate(parts)
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces)
 
 
 def _best(fn, n=3):

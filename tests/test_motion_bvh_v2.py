@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import SHARED_DATA
+from scenic_usd.body.skeleton import SMPL22_NAMES
 from scenic_usd.errors import InputError
 from scenic_usd.motion.bvh import load_bvh, parse_bvh, unit_scale_for
 from scenic_usd.motion.retarget import detect_joint_map, retarget
@@ -160,6 +161,11 @@ def _knees_bend_about_smpls_axis(clip):
         flex = knee_flexion(pos, grot, side, hinge="rest")  # about SMPL's own thigh axis
         assert np.percentile(flex, 1) > -5.0 and np.percentile(flex, 99) < 110.0
     assert all(abs(v) > 45 for k, v in clip.meta["hinge_twist_correction_deg"].items() if "hip" in k)
+    # the toes (a leaf: no bend plane) lie along the ankle in their usual pose, not turned over
+    for side in ("left", "right"):
+        j, a = SMPL22_NAMES.index(f"{side}_foot"), SMPL22_NAMES.index(f"{side}_ankle")
+        rel = np.median(np.swapaxes(grot[:, j], -1, -2) @ grot[:, a], axis=0)
+        assert np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))) < 15.0
 
 
 @pytest.mark.skipif(not LAFAN.is_dir(), reason="shared/data/lafan1 not available")

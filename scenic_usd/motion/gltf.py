@@ -74,9 +74,11 @@ from pathlib import Path
 import numpy as np
 import pygltflib
 
+from scenic_usd.body.rotations import quaternion_slerp
 from scenic_usd.errors import InputError
 from scenic_usd.io.compressed import read_bytes, strip_gz
 from scenic_usd.motion.bvh import Y_UP_TO_Z_UP
+from scenic_usd.motion.retarget import JOINT_MAPS
 from scenic_usd.motion.source import SourceMotion
 
 __all__ = ["GLTFFile", "read_gltf", "load_gltf_animations", "gltf_clips", "source_to_clip", "in_place_root_motion",
@@ -84,17 +86,8 @@ __all__ = ["GLTFFile", "read_gltf", "load_gltf_animations", "gltf_clips", "sourc
 
 GLTF_SUFFIXES = (".glb", ".gltf", ".glb.gz", ".gltf.gz")
 
-# SMPL22 -> Rigify deform bones (Quaternius / Mesh2Motion); registered as JOINT_MAPS["rigify"] unless
-# retarget.py already defines one.
-RIGIFY_MAP: dict[str, str] = {"pelvis": "DEF-hips", "spine1": "DEF-spine.001", "spine2": "DEF-spine.002",
-                              "spine3": "DEF-spine.003", "neck": "DEF-neck", "head": "DEF-head"}
-for _side, _s in (("left", "L"), ("right", "R")):
-    RIGIFY_MAP.update({
-        f"{_side}_collar": f"DEF-shoulder.{_s}", f"{_side}_shoulder": f"DEF-upper_arm.{_s}",
-        f"{_side}_elbow": f"DEF-forearm.{_s}", f"{_side}_wrist": f"DEF-hand.{_s}",
-        f"{_side}_hip": f"DEF-thigh.{_s}", f"{_side}_knee": f"DEF-shin.{_s}",
-        f"{_side}_ankle": f"DEF-foot.{_s}", f"{_side}_foot": f"DEF-toe.{_s}",
-    })
+# SMPL22 -> Rigify deform bones: the map retargeting owns (``retarget.JOINT_MAPS["rigify"]``).
+RIGIFY_MAP = JOINT_MAPS["rigify"]
 
 _COMPONENTS = {5120: np.dtype("<i1"), 5121: np.dtype("<u1"), 5122: np.dtype("<i2"), 5123: np.dtype("<u2"),
                5125: np.dtype("<u4"), 5126: np.dtype("<f4")}
@@ -354,20 +347,6 @@ def _matrix_to_quat_xyzw(m: np.ndarray) -> np.ndarray:
     return np.concatenate([wxyz[..., 1:], wxyz[..., :1]], axis=-1)
 
 
-def _slerp_xyzw(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Shortest-arc slerp of (N, 4) unit quaternions with (N,) weights (any component order)."""
-    dot = (q0 * q1).sum(-1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.clip(np.abs(dot), 0.0, 1.0)
-    near = dot > 0.9995
-    theta = np.arccos(np.where(near, 0.0, dot))
-    sin_t = np.where(near, 1.0, np.sin(theta))
-    w0 = np.where(near, 1 - w, np.sin((1 - w) * theta) / sin_t)
-    w1 = np.where(near, w, np.sin(w * theta) / sin_t)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def read_gltf(path: str | os.PathLike) -> GLTFFile:
     """Parse a ``.glb`` / ``.gltf`` (gzip-compressed or not, detected by the magic bytes)."""
     where = os.fspath(path)
@@ -545,7 +524,7 @@ def _sample(f: GLTFFile, sampler, path: str, times: np.ndarray, what: str) -> np
     w = np.minimum(np.maximum(w, 0.0), 1.0)
     if path == "rotation":
         q = out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
-        return _slerp_xyzw(q[i0], q[i0 + 1], w)
+        return quaternion_slerp(q[i0], q[i0 + 1], w)  # component order does not matter to slerp
     return out[i0] * (1 - w)[:, None] + out[i0 + 1] * w[:, None]
 
 
@@ -806,13 +785,6 @@ def in_place_root_motion(src: SourceMotion, mode: str | bool = "auto", feet: tup
 # --------------------------------------------------------------------------- clips
 
 
-def _rigify_map_name() -> str:
-    from scenic_usd.motion.retarget import JOINT_MAPS
-
-    JOINT_MAPS.setdefault("rigify", RIGIFY_MAP)
-    return "rigify"
-
-
 def source_to_clip(src: SourceMotion, fps: float = 30.0, min_seconds: float = 4.0, root_motion: str | bool = "auto",
                    joint_map: str | dict | None = None, compute_contacts: bool = True):
     """One glTF ``SourceMotion`` -> (SMPL22 ``MotionClip`` at ``fps``, ``RetargetReport``).
@@ -827,7 +799,7 @@ def source_to_clip(src: SourceMotion, fps: float = 30.0, min_seconds: float = 4.
 
     src = in_place_root_motion(src, root_motion)
     loop = bool(src.meta.get("loop"))
-    clip, report = retarget(src, joint_map=joint_map or _rigify_map_name(), fps=None if loop else fps,
+    clip, report = retarget(src, joint_map=joint_map or "rigify", fps=None if loop else fps,
                             compute_contacts=compute_contacts)
     if loop:
         tiled = tile_loop(clip, int(math.ceil(min_seconds * src.fps - 1e-9)) + 1)

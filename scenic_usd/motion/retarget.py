@@ -31,7 +31,8 @@ Method (``retarget``):
    from the transfer. **Hinge twist (2d, with ``refine``):** a bone's twist is turned so SMPL's
    knees, ankles and elbows bend in the plane the source's do (``_calibrate_hinge_twist``: one
    constant angle per joint, positions unchanged), which a zero pose unlike a T-pose would
-   otherwise leave off by up to 180 deg. **Feet (2c, ``calibrate_feet``).** Where the source foot stands flat
+   otherwise leave off by up to 180 deg; the toes, a leaf with no bend plane, are turned to lie
+   parallel to the ankle in their usual pose (``_align_toes``). **Feet (2c, ``calibrate_feet``).** Where the source foot stands flat
    (heel and toe slow and low), the SMPL foot is turned by one constant pitch so it is flat
    too (source toe joints sit higher or lower above the sole than SMPL's; TerrainRLSim: 15 deg).
 3. **Missing SMPL joints.** A joint between two mapped joints on one chain (spine2, or spine1
@@ -455,6 +456,35 @@ def _calibrate_hinge_twist(g, src_pos, smpl_to_pos, smpl_rest, rotated: set[int]
     return out
 
 
+def _align_toes(g, rotated: set[int], near_deg: float = 10.0) -> dict[str, float]:
+    """Turn each toe frame so it is parallel to its ankle's in the toes' usual (straight) pose.
+
+    The toe joint is a leaf of SMPL22: no bend plane fixes its twist, so a source whose zero
+    pose is not a T-pose hands it over turned (Bandai: 87-175 deg), flipping a mesh's toes while
+    every position stays right. One constant rotation per side, the trimmed chordal mean of the
+    toe-to-ankle rotations (frames within ``near_deg`` of the mean: not the push-off bend),
+    applied in place on ``g``; SMPL's rest pose has the toes straight. Returns degrees per joint.
+    """
+    out: dict[str, float] = {}
+    for side in ("left", "right"):
+        j, a = _IDX[f"{side}_foot"], _IDX[f"{side}_ankle"]
+        if j not in rotated:
+            continue
+        rel = np.swapaxes(g[:, j], -1, -2) @ g[:, a]  # the toe frame -> the ankle frame
+        keep = np.ones(len(rel), bool)
+        for _ in range(3):
+            u, _, vt = np.linalg.svd(rel[keep].sum(axis=0))
+            fix = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+            cos = (np.einsum("tij,ij->t", rel, fix) - 1.0) / 2.0
+            near = cos > math.cos(math.radians(near_deg))
+            if near.sum() < 5:
+                break
+            keep = near
+        g[:, j] = g[:, j] @ fix
+        out[f"{side}_foot"] = round(math.degrees(math.acos(float(np.clip((np.trace(fix) - 1) / 2, -1, 1)))), 2)
+    return out
+
+
 def _calibrate_feet(g, src_pos, smpl_to_pos, smpl_rest, fps, min_frames: int = 5) -> dict[str, float]:
     """Make each SMPL foot flat where the source foot stands flat (in place on ``g``).
 
@@ -730,6 +760,8 @@ def retarget(
                 g[:, j] = _wahba_batch(b)
     twist_fix = _calibrate_hinge_twist(g, src_pos, smpl_to_pos, smpl_rest, set(smpl_to_rot)) if refine else {}
     foot_fix = _calibrate_feet(g, src_pos, smpl_to_pos, smpl_rest, src.fps) if calibrate_feet else {}
+    if refine:  # after the feet's pitch: the toes lie along the final ankle frame
+        twist_fix.update(_align_toes(g, set(smpl_to_rot)))
     from scenic_usd.body.rotations import matrix_to_quaternion, quaternion_slerp, quaternion_to_matrix
 
     for j in range(22):
