@@ -50,8 +50,8 @@ ROUTE_LIFT_M = 0.02  # the planned path's guide curve floats this far above the 
 class GenerateOptions:
     samples: int = 1
     seed: int | None = None  # None: the character's seed
-    sampler: str = "ddpm"  # ddpm (all 100 steps) or ddim
-    steps: int | None = None  # DDIM steps
+    sampler: str = "ddpm"  # ddpm (every step of the model's schedule) or ddim
+    steps: int | None = None  # DDIM steps (default 20); the model's sampler checks them
     guidance: bool = True  # physics and smoothness guidance at the last step
     text_guidance: float = 1.0  # classifier-free guidance scale (1 = off)
     max_segments: int = 40
@@ -59,17 +59,10 @@ class GenerateOptions:
     body_model: str | os.PathLike | None = None  # a user's SMPL model file (.npz or .pkl)
     plan: bool = True  # walk around obstacles along a planned path (scene.planner); False: straight lines
 
-    @property
-    def denoising_steps(self) -> int:
-        """Steps per segment: DDIM's (default 20) or all 100 of DDPM."""
-        return (self.steps or 20) if self.sampler == "ddim" else 100
-
     def check(self) -> None:
         """Refuse option combinations no run can use, before any work starts."""
         if self.sampler not in ("ddpm", "ddim"):
             raise InputError("--sampler", f"expected ddpm or ddim, got {self.sampler!r}")
-        if self.sampler == "ddpm" and self.steps not in (None, 100):
-            raise InputError("--steps", "ddpm uses all 100 steps; pass --sampler ddim for fewer")
         if self.samples < 1:
             raise InputError("--samples", "must be at least 1")
 
@@ -95,6 +88,7 @@ class GenerateResult:
     written: Path | None = None  # the root layer that composes the samples
     sample_layers: list[Path] = field(default_factory=list)
     route: np.ndarray | None = None  # (N, 3) the planned path through every goal, the stage's axes and units
+    steps: int = 0  # denoising steps per segment (the model's sampler says how many)
 
     def to_dict(self) -> dict:
         return {
@@ -220,6 +214,7 @@ def generate(
     planner, route = plan_route(goals, start, surface) if options.plan else (None, None)  # refuses unreachable goals
     loaded = loaded or load_generator(options.model, text_encoder)
     pipe = loaded.pipeline
+    steps = pipe.denoising_steps(options.sampler, options.steps)  # refuses steps this model's sampler cannot take
     base_seed = start.seed if options.seed is None else options.seed
     rollout = RolloutConfig(
         sampler=options.sampler,
@@ -239,7 +234,7 @@ def generate(
                    progress=(lambda ev, k=k: progress(k, ev)) if progress else None)
         samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
                               res.goal_index, list(res.reached)))
-    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash)
+    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps)
     if route is not None:
         from scenic_usd.stage.contract import StageFrame
 
@@ -270,7 +265,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
         for i, s in enumerate(result.samples):
             prov = MotionProvenance(
                 model_id=result.model_id, model_hash=result.model_hash, seed=s.seed,
-                steps=options.denoising_steps, sampler=options.sampler,
+                steps=result.steps, sampler=options.sampler,
                 text_guidance=options.text_guidance, physics_guidance=options.guidance,
                 tool_version=scenic_usd.__version__)
             motion = SkelMotion(s.root_pos, s.local_rot, s.contacts, text_ranges(s.texts))

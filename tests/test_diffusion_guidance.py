@@ -2,10 +2,11 @@ import math
 
 import torch
 
-from scenic_usd.diffusion.guidance import GuidanceConfig, guidance_losses, guide_x0
-from scenic_usd.model.features import Frame, N_FRAMES, N_SEED, Normalizer
+from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guidance_losses, guide_x0
+from scenic_usd.model.features import Frame, N_FRAMES, N_SEED, Normalizer, heading_from_6d
 from scenic_usd.model.pipeline import ScenicPipeline, body_constants
 from scenic_usd.model.scene import HeightPatch
+from scenic_usd.model.seed import arms_down_seed
 
 torch.set_num_threads(1)
 
@@ -20,10 +21,9 @@ class _Decoder:
 
 
 def _sunk_standing_motion(depth=0.08):
-    # a standing rest pose whose future frames sink `depth` below flat ground at z = 0, with jitter
-    p = ScenicPipeline.__new__(ScenicPipeline)
-    p.cfg = type("C", (), {"n_seed": N_SEED})()
-    pos, rot6d, con = p.rest_seed((0.0, 0.0, 0.0), 0.0)
+    # a standing pose whose future frames sink `depth` below flat ground at z = 0, with jitter
+    pos, rot6d = arms_down_seed(N_SEED, body_constants()["pelvis_height"])
+    pos, rot6d = torch.from_numpy(pos), torch.from_numpy(rot6d)
     pos = pos[:1].repeat(N_FRAMES, 1)
     rot6d = rot6d[:1].repeat(N_FRAMES, 1, 1)
     g = torch.Generator().manual_seed(0)
@@ -78,3 +78,30 @@ def test_temporal_smooth_keeps_lines_and_fixed_frames_and_removes_jitter():
     err_out = (out[0, 10:, 0] - line[0, 10:, 0]).pow(2).mean()
     assert err_out < 0.5 * err_in
     assert temporal_smooth(noisy, 10, 0.0) is noisy
+
+
+def test_the_goal_term_puts_the_arrival_frame_on_the_goal():
+    # a walk-like root path along +X that stops 15 cm short of the goal and 0.3 rad off its heading
+    x0 = _sunk_standing_motion(depth=0.0)
+    x0[0, :, 132] = torch.cat([torch.zeros(N_SEED), torch.linspace(0.03, 1.0, N_FRAMES - N_SEED)])
+    x0[0, :, 133] = 0.0
+    target_xy, target_h = torch.tensor([[1.15, 0.0]]), torch.tensor([0.3])
+    frame = Frame(torch.zeros(1, 3), torch.zeros(1))
+    dec = _Decoder()
+    decode = lambda x: dec.decode(x, frame)[:3]  # noqa: E731
+    last = N_FRAMES - 1
+
+    def goal_fn(x):
+        return goal_loss(x[:, last, 132:134], heading_from_6d(x[:, last, :6]), target_xy, target_h)
+
+    patch = HeightPatch.flat(0.0)
+    feet = body_constants()["foot_heights"]
+    out = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED, goal_fn=goal_fn)
+    free = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED)
+    miss = lambda x: float((x[0, last, 132:134] - target_xy[0]).norm())  # noqa: E731
+    assert miss(free) > 0.1, "without the goal term the end stays short"
+    assert miss(out) < 0.03
+    assert abs(float(heading_from_6d(out[0, last, :6])) - 0.3) < 0.05
+    # the correction is spread over the frames before, not a jump at the last one
+    step = (out[0, N_SEED:, 132:134].diff(dim=0)).norm(dim=-1)
+    assert float(step.max()) < 2.5 * float(step.mean())

@@ -16,12 +16,18 @@ def _fake_encoder(texts):
     return np.stack([np.full(RAW_DIM, float(len(t))) + np.arange(RAW_DIM) * 0.01 * len(t) for t in texts]).astype(np.float32)
 
 
-def _pipeline(**cfg):
+def _pipeline(stand_seed=None, schedule=None, **cfg):
     torch.manual_seed(0)
     config = DenoiserConfig(width=64, layers=2, heads=4, **cfg)
     pca = TextPCA.fit(_fake_encoder(["walk", "run fast", "crouch down now"]))
-    bundle = ModelBundle(config, Normalizer.identity(), pca)
+    bundle = ModelBundle(config, Normalizer.identity(), pca, stand_seed=stand_seed)
+    if schedule is not None:
+        bundle.schedule = schedule
     return ScenicPipeline(Denoiser(config), bundle, bundle.conditioner(TextEmbeddingCache(_fake_encoder)))
+
+
+def _identity_frames(local_rot):
+    return np.all(np.abs(local_rot - np.eye(3)) < 1e-6, axis=(1, 2, 3))
 
 
 GOALS = [Goal((30.0, 0.0, 0.0), 0.0, "walk"), Goal((30.0, 30.0, 0.0), 90.0, "run fast")]
@@ -38,8 +44,8 @@ def test_rollout_over_two_goals_on_flat_ground():
     assert np.allclose(r.local_rot @ np.swapaxes(r.local_rot, -1, -2), np.eye(3), atol=1e-4)
     assert set(np.unique(r.contacts)) <= {0.0, 1.0}
     assert r.texts[0] == "walk" and r.reached == [False, False] and r.segments == 3
-    # the seed is the standing rest pose at the start
-    assert np.allclose(r.root_pos[:10, :2], 0) and np.allclose(r.local_rot[:10, 1:], np.eye(3), atol=1e-6)
+    # a model without a standing seed starts from the arms-down rest pose at the start, never a T-pose
+    assert np.allclose(r.root_pos[:10, :2], 0) and not _identity_frames(r.local_rot).any()
     assert len(events) == 3 * 5 and events[-1].segment == 2 and events[-1].step == 5
     # deterministic for a seed
     again = pipe(GOALS, sampler="ddim", steps=5, max_segments=3, seed=1)
@@ -68,3 +74,30 @@ def test_seed_motion_and_errors():
     assert r.num_frames == 40 and np.allclose(r.root_pos[:10], seed["root_pos"][:10], atol=1e-6)
     with pytest.raises(ValueError):
         pipe([], max_segments=1)
+
+
+def test_the_first_seed_is_the_models_standing_seed_placed_on_the_start():
+    k = 10
+    pos = np.zeros((k, 3), np.float32)
+    pos[:, 0] = np.linspace(-0.05, 0.0, k)  # ends over the seed frame's origin
+    pos[:, 2] = 0.9
+    rot = np.zeros((k, 22, 6), np.float32)
+    rot[..., 0], rot[..., 4] = 1.0, 1.0  # identity 6D ...
+    rot[:, 18] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # ... but the left elbow turned 90 deg about X
+    pipe = _pipeline(stand_seed=(pos, rot))
+    r = pipe(GOALS[:1], start=(2.0, 1.0, 0.5), start_heading_deg=90.0, sampler="ddim", steps=2, max_segments=1)
+    # placed: last seed frame over the start, the pelvis 0.9 above it, the path turned to +Y
+    assert np.allclose(r.root_pos[k - 1], [2.0, 1.0, 1.4], atol=1e-5)
+    assert np.allclose(r.root_pos[0], [2.0, 0.95, 1.4], atol=1e-5)
+    assert np.allclose(r.local_rot[:k, 18], [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-5)  # 6D = rows 0, 1
+    assert not _identity_frames(r.local_rot).any()
+
+
+def test_the_models_schedule_owns_the_number_of_steps():
+    pipe = _pipeline(schedule={"num_steps": 50, "kind": "cosine"})
+    assert pipe.denoising_steps("ddpm") == 50 and pipe.denoising_steps("ddim", 8) == 8
+    events = []
+    r = pipe(GOALS[:1], max_segments=1, progress=events.append)
+    assert len(events) == 50 and events[-1].steps == 50 and r.steps == 50
+    with pytest.raises(ValueError, match="all 50 steps"):
+        pipe.denoising_steps("ddpm", 100)

@@ -15,7 +15,7 @@ from scenic_usd.generate import GenerateOptions, generate
 @click.option("-o", "--output", default=None, help="Write a new shot layer that sublayers STAGE (STAGE stays untouched).")
 @click.option("--samples", type=int, default=1, show_default=True, help="How many motion samples (variants).")
 @click.option("--seed", type=int, default=None, help="Random seed (default: the character's scenic:character:seed).")
-@click.option("--steps", type=int, default=None, help="Denoising steps with --sampler ddim (default 20); ddpm uses all 100.")
+@click.option("--steps", type=int, default=None, help="Denoising steps with --sampler ddim (default 20); ddpm takes every step of the model's schedule.")
 @click.option("--sampler", type=click.Choice(["ddpm", "ddim"]), default="ddpm", show_default=True)
 @click.option("--guidance/--no-guidance", default=True, show_default=True,
               help="Physics (contact, penetration) and smoothness guidance at the last step.")
@@ -48,15 +48,17 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
                               body_model=body_model, plan=plan)
     options.check()
-    n_steps = options.denoising_steps
-    # The bar counts denoising steps; its total assumes every sample runs all segments, so
-    # the ETA is an upper bound that shrinks as goals are reached early.
-    bar = tqdm(total=samples * max_segments * n_steps, unit="step", desc="generate", dynamic_ncols=True)
+    # The bar counts denoising steps (the model's sampler says how many per segment: the first
+    # event sets the total); the total assumes every sample runs all segments, so the ETA is an
+    # upper bound that shrinks as goals are reached early.
+    bar = tqdm(total=None, unit="step", desc="generate", dynamic_ncols=True)
     done = {"sample": 0, "segments": 0}
 
     def progress(k, ev):
+        if bar.total is None:
+            bar.total = samples * max_segments * ev.steps
         if k != done["sample"]:  # the previous sample ended early: drop its unused segments
-            bar.total -= (max_segments - done["segments"]) * n_steps
+            bar.total -= (max_segments - done["segments"]) * ev.steps
             done.update(sample=k, segments=0)
         done["segments"] = ev.segment + 1
         bar.set_postfix(sample=f"{k + 1}/{samples}", segment=ev.segment + 1, frames=ev.frames, refresh=False)

@@ -16,6 +16,11 @@ with positions in metres and one frame as the time unit:
   are taken to be under another storey, as ``SurfaceField.penetration_depth`` does).
 * smoothness: mean squared joint acceleration (second differences over frames, including the
   last seed frames so the junction is smooth).
+* goal (only for a segment that arrives at a goal, ``goal_fn``): squared horizontal distance
+  of the root from the goal plus ``1 - cos`` of the heading error, at the arrival frame
+  (``goal_loss``), weighted by ``goal_weight`` (30). The network lands near its canonical
+  goal, not on it (13.8 cm off on the test split without this term); the goal term puts the
+  arrival frame on it, and the smoothness term spreads the correction over the frames before.
 
 Around the Adam steps, a Whittaker-Henderson smoother (``temporal_smooth``: the minimiser of
 ||x - x0||^2 + lambda ||second differences of x||^2 over the future frames, solved exactly) runs
@@ -53,6 +58,7 @@ class GuidanceConfig:
     smooth_lambda: float = 3.0  # Whittaker smoothing of the pose channels before and after (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
+    goal_weight: float = 30.0
     enabled: bool = True
 
     def to_dict(self) -> dict:
@@ -85,15 +91,25 @@ def smoothness_loss(joints: torch.Tensor) -> torch.Tensor:
     return acc.pow(2).sum(-1).mean()
 
 
-def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0) -> dict:
-    """The three losses on x0; ``first`` = first frame included in the contact/penetration terms."""
+def goal_loss(root_xy: torch.Tensor, heading: torch.Tensor, target_xy: torch.Tensor, target_heading) -> torch.Tensor:
+    """root_xy (B, 2), heading (B,) at the arrival frame -> mean of |xy - target|^2 (metres^2)
+    + (1 - cos(heading error)); 1 - cos is smooth through +-pi and ~ err^2 / 2 near 0."""
+    d = (root_xy - target_xy.to(root_xy)).pow(2).sum(-1)
+    return (d + 1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading))).mean()
+
+
+def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,
+                    goal_fn: Callable | None = None) -> dict:
+    """The losses on x0; ``first`` = first frame included in the contact/penetration terms;
+    ``goal_fn(x0)`` -> the goal term (e.g. ``goal_loss`` at the arrival frame), or None."""
     joints, points, _ = decode_fn(x0)
     feet = joints[:, first:, [7, 8, 10, 11]]
     c = foot_contact_loss(feet, contact[:, first:], height_fn, foot_heights)
     p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
     s = smoothness_loss(joints[:, max(first - 2, 0):])
-    total = cfg.physics_weight * (c + p) + cfg.smooth_weight * s
-    return {"contact": c, "penetration": p, "smoothness": s, "total": total}
+    g = goal_fn(x0) if goal_fn is not None else x0.new_zeros(())
+    total = cfg.physics_weight * (c + p) + cfg.smooth_weight * s + cfg.goal_weight * g
+    return {"contact": c, "penetration": p, "smoothness": s, "goal": g, "total": total}
 
 
 @lru_cache(maxsize=16)
@@ -129,10 +145,11 @@ def guide_x0(
     cfg: GuidanceConfig | None = None,
     n_fixed: int = 0,
     smooth_dims: int | None = None,
+    goal_fn: Callable | None = None,
 ) -> torch.Tensor:
     """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed),
     with ``temporal_smooth`` of channels ``:smooth_dims`` before and after (none when
-    ``smooth_dims`` is None).
+    ``smooth_dims`` is None); ``goal_fn`` adds the goal term (see ``guidance_losses``).
 
     The contact labels are read once from the input x0 (``decode_fn(x0)[2] > threshold``) and
     held fixed. Returns a new tensor (no grad).
@@ -151,7 +168,8 @@ def guide_x0(
         for _ in range(cfg.steps):
             opt.zero_grad(set_to_none=True)
             x = torch.cat([fixed, free], 1)
-            loss = guidance_losses(x, decode_fn, height_fn, foot_heights, contact, cfg, first=n_fixed)["total"]
+            loss = guidance_losses(x, decode_fn, height_fn, foot_heights, contact, cfg, first=n_fixed,
+                                   goal_fn=goal_fn)["total"]
             loss.backward()
             opt.step()
     return smooth(torch.cat([fixed, free.detach()], 1))

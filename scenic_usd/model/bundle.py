@@ -4,7 +4,9 @@
 ``generate`` needs under ``bundle.*``: the feature normaliser (``bundle.norm.mean/std``), the
 text PCA (``bundle.pca.mean/components/scale``) and the PCA'd embeddings of the training texts
 (``bundle.known_text_emb``, rows in the order of ``config.json``'s ``known_texts``) with the
-typical distance each travels in 30 frames (``bundle.known_text_reach``, for sub-goal spacing).
+typical distance each travels in 30 frames (``bundle.known_text_reach``, for sub-goal spacing)
+and the standing seed of a rollout (``bundle.stand_seed.root_pos/rot6d``, see
+``scenic_usd.model.seed``; absent in models exported before it existed).
 ``config.json`` holds the denoiser config, the noise schedule, the class list, fps, the
 sub-goal reach and training info. Loading uses ``safetensors.torch.load_file`` and ``json``
 only: no pickle, nothing in the files can run code.
@@ -53,6 +55,7 @@ class ModelBundle:
     reach_m: float = DEFAULT_REACH_M  # sub-goal spacing of the rollout (metres), all texts
     schedule: dict = field(default_factory=lambda: {"num_steps": 100, "kind": "cosine"})
     info: dict = field(default_factory=dict)
+    stand_seed: tuple[np.ndarray, np.ndarray] | None = None  # (k, 3) root, (k, 22, 6) in the seed frame
 
     def make_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(**self.schedule)
@@ -71,6 +74,9 @@ class ModelBundle:
         out["bundle.known_text_emb"] = torch.from_numpy(np.ascontiguousarray(emb, dtype=np.float32))
         reach = self.known_text_reach if self.known_text_reach is not None else np.full(len(emb), self.reach_m)
         out["bundle.known_text_reach"] = torch.from_numpy(np.ascontiguousarray(reach, dtype=np.float32))
+        if self.stand_seed is not None:
+            for name, a in zip(("root_pos", "rot6d"), self.stand_seed):
+                out[f"bundle.stand_seed.{name}"] = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
         return out
 
     def reach_for(self, embedding: np.ndarray) -> float:
@@ -100,6 +106,7 @@ class ModelBundle:
         sub = lambda p: {k[len(p):]: v for k, v in tensors.items() if k.startswith(p)}  # noqa: E731
         emb = tensors.get("bundle.known_text_emb")
         reach = tensors.get("bundle.known_text_reach")
+        seed = [tensors.get(f"bundle.stand_seed.{name}") for name in ("root_pos", "rot6d")]
         return cls(
             config=DenoiserConfig.from_dict(cfg["denoiser"]),
             normalizer=Normalizer.from_arrays(sub("bundle.norm.")),
@@ -112,6 +119,7 @@ class ModelBundle:
             reach_m=float(cfg.get("reach_m", DEFAULT_REACH_M)),
             schedule=dict(cfg.get("schedule", {"num_steps": 100, "kind": "cosine"})),
             info=dict(cfg.get("info", {})),
+            stand_seed=None if seed[0] is None else (seed[0].numpy(), seed[1].numpy()),
         )
 
 

@@ -1,38 +1,45 @@
 """Autoregressive rollout over a goal list: arbitrarily long motion from 40-frame windows.
 
-Loop (one *segment* per iteration)
-----------------------------------
-1. The last ``k`` = 10 frames so far are the seed. The first seed is a standing rest pose
-   (identity joint rotations, pelvis at the start's ground + the proxy's standing pelvis
-   height, facing the start heading, all four feet in contact), or the last 10 of given frames.
-2. The *sub-goal*: the active goal if its horizontal distance from the root is at most the
-   reach (how far training windows with the nearest known text travel in 30 frames:
-   ``ModelBundle.reach_for``; or ``RolloutConfig.reach_m``), with the goal's heading;
-   otherwise the point one reach towards it, facing the direction of travel, at the
-   ground height found there (``SurfaceField.height_below`` up to 1 m above the current
-   ground, else interpolated). The window is canonicalised to this sub-goal (goal-centric
-   model) or to its first frame with the sub-goal as the goal token (ablation).
-3. A ``HeightPatch`` (128 x 128 at 5 cm) of the surface is rasterised around the segment;
-   scene tokens are re-sampled from it along the current x0 estimate's root path at every
-   denoising step (see ``scenic_usd.model.scene``).
-4. The sampler (DDPM over 100 steps, or DDIM) produces x0; the physics/smoothness guidance
-   refines the final x0; frames 10..39 (30 new frames) are decoded to the world.
-5. The first new frame within the goal's ``tolerance_m`` (horizontal) ends the segment there
-   and activates the next goal. For the last goal the heading must also be within
-   ``heading_tolerance_deg``; then the rollout stops. It also stops after ``max_segments``.
+The rollout is a loop over *segments*: 40-frame windows whose first ``k`` = 10 frames are the
+last frames so far (the seed) and whose 30 others are new. ``ScenicPipeline.__call__`` keeps
+what carries over between segments in a small :class:`RolloutState` and runs named steps on it:
 
-Text: each new frame takes the active goal's text; its 64-d vector ramps linearly over
-``BLEND_FRAMES`` frames from the previous text's vector (state carried across segments).
-Optional classifier-free guidance on text (``cfg_scale`` != 1; needs a model trained with
-text dropout): x0 = x0_uncond + s (x0_cond - x0_uncond).
+1. ``start_state``: the first seed. The model's standing seed (the medoid standing window of
+   its training data, ``scenic_usd.model.seed``) placed on the start, facing the start
+   heading; or the last 10 frames of a seed motion given by the caller.
+2. ``plan_subgoal``: where the segment aims. Along the path planned from where the character
+   stands (``planner``, a ``scene.planner.NavGrid``: re-planned every segment), or along the
+   straight line to the goal: one reach ahead (how far training windows with the nearest known
+   text travel in 30 frames, ``ModelBundle.reach_for``, or ``RolloutConfig.reach_m``), facing
+   the direction of travel, at the ground height there. When the goal itself is within reach
+   the segment is the goal's *final approach*: the sub-goal is the goal with its heading.
+3. ``prepare_segment``: the window is canonicalised to the sub-goal (goal-centric model: a
+   final approach then ends on the goal, as every training window ends on its canonical
+   frame) or to its first frame with the sub-goal as the goal token (ablation); seed features,
+   the per-frame text (ramped from the previous prompt over ``blend_frames``) and a
+   ``HeightPatch`` (128 x 128 at 5 cm) of the surface around the segment.
+4. ``denoise``: the sampler (DDPM over all the schedule's steps, or DDIM) with scene tokens
+   re-sampled along each step's x0 root path (``scenic_usd.model.scene``); optional
+   classifier-free guidance on text (``cfg_scale`` != 1: x0 = x0_u + s (x0_c - x0_u)); then the
+   physics and smoothness guidance on the final x0 (``scenic_usd.diffusion.guidance``), with a
+   goal term at the *arrival frame* of a final approach (the future frame nearest the goal).
+5. ``accept_frames``: the 30 new frames are decoded to the world. If some come within the
+   goal's ``tolerance_m`` (horizontal; for the last goal also ``heading_tolerance_deg``), the
+   segment is cut at the arrival frame, the one closest to the goal (not the first inside the
+   radius, which would leave every goal a tolerance away), and the next goal becomes active;
+   after the last goal the rollout ends. Otherwise all 30 frames are kept. It also ends after
+   ``max_segments``.
+6. ``finish``: the contact clean-up (``scenic_usd.body.footlock``: labels with hysteresis, feet
+   pinned by two-bone IK while in contact) on the whole motion, then the arrays.
 
 Everything random comes from one ``torch.Generator`` seeded with ``seed``: the same inputs and
-seed give the same motion.
+seed give the same motion. The number of denoising steps has one owner, :meth:`make_sampler`:
+DDPM takes every step of the model's schedule, DDIM ``steps`` of them (default 20).
 
 Speed: batch-1 sampling is latency-bound; callers on shared machines should run it with
-``torch.set_num_threads(1)``. About 40 frames/s with DDPM (100 steps) and 100 frames/s with
-DDIM (20 steps) on one core, guidance included; with more torch threads than free cores,
-OpenMP spin-waiting can make it 100x slower.
+``torch.set_num_threads(1)`` (with more torch threads than free cores, OpenMP spin-waiting can
+make it 100x slower). ``benchmarks/bench_generate.py`` measures frames/s against the
+denoiser-only bound.
 """
 
 from __future__ import annotations
@@ -45,11 +52,11 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from scenic_usd.body import smpl_neutral
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import BodyProxy, pose_points, surface_points
-from scenic_usd.body import smpl_neutral
 from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
-from scenic_usd.diffusion.guidance import GuidanceConfig, guide_x0
+from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guide_x0
 from scenic_usd.diffusion.samplers import make_sampler, sample
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
@@ -68,6 +75,7 @@ from scenic_usd.model.features import (
     wrap_angle,
 )
 from scenic_usd.model.scene import STEP_UP, HeightPatch, root_path, scene_features, straight_path
+from scenic_usd.model.seed import arms_down_seed, place_seed
 from scenic_usd.model.text import BLEND_FRAMES, TextBlendState, TextConditioner, blend_text_sequence
 from scenic_usd.scene.surface import ground_height
 
@@ -85,34 +93,17 @@ def body_constants() -> dict:
     }
 
 
-def _planned_subgoal(planner, cur, goal, reach: float):
-    """(x, y, support z, heading) one reach along the planned path, or None (no planner, or no
-    path from where the character stands now, e.g. it cut a corner into an obstacle's margin:
-    that segment then aims straight at the goal)."""
-    if planner is None:
-        return None
-    from scenic_usd.scene.planner import PLAN_SNAP_M, PlanningError, plan_path
-
-    xy = cur[:2].detach().cpu().numpy().astype(np.float64)
-    try:
-        path = plan_path(planner, xy, goal.position, max_step=goal.max_step_m,
-                         goal_heading=math.radians(goal.heading_deg),
-                         goal_name=goal.name, snap=PLAN_SNAP_M)
-    except PlanningError:
-        return None
-    return path.next_subgoal(xy, reach)
-
-
 @dataclass
 class RolloutConfig:
-    sampler: str = "ddpm"  # "ddpm" (all schedule steps) or "ddim"
-    steps: int | None = None  # DDIM steps (default 20); ignored by DDPM
+    sampler: str = "ddpm"  # "ddpm" (every step of the model's schedule) or "ddim"
+    steps: int | None = None  # DDIM steps (default 20); DDPM: None or the schedule's own number
     eta: float = 0.0  # DDIM stochasticity
     max_segments: int = 40
     reach_m: float | None = None  # sub-goal spacing; None: from the bundle, per text
     heading_tolerance_deg: float = 45.0
     cfg_scale: float = 1.0
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    foot_cleanup: bool = True  # contact hysteresis + foot pinning on the finished motion
     blend_frames: int = BLEND_FRAMES
     include_seed: bool = True  # the output starts with the 10 seed frames
     seed: int = 0
@@ -141,10 +132,95 @@ class GenerationResult:
     segments: int
     n_seed: int  # leading frames that are the seed (0 when include_seed=False)
     fps: int = 30
+    steps: int = 0  # denoising steps per segment
 
     @property
     def num_frames(self) -> int:
         return len(self.root_pos)
+
+
+@dataclass
+class RolloutState:
+    """What carries over from one segment to the next: the frames so far (world; one chunk per
+    accepted piece), the text ramp, the ground under the character and the goal progress."""
+
+    pos: list[torch.Tensor]  # (F, 3) root positions
+    rot: list[torch.Tensor]  # (F, 22, 6) local rotations, the root's in the world
+    con: list[torch.Tensor]  # (F, 4) contact labels
+    temb: list[torch.Tensor]  # (F, 64) the text vector each frame was made with
+    goal_index: list[np.ndarray]  # (F,) the goal active at each frame
+    texts: list[str]  # per frame
+    blend: TextBlendState
+    ground: float
+    reached: list[bool]
+    active: int = 0  # index of the goal being walked to
+    segments: int = 0
+    text_ids: dict[str, int] = field(default_factory=dict)
+
+    def text_id(self, text: str) -> int:
+        return self.text_ids.setdefault(text, len(self.text_ids))
+
+    @property
+    def frames(self) -> int:
+        return len(self.texts)
+
+    def last(self, k: int, device) -> tuple[torch.Tensor, ...]:
+        """The last ``k`` frames: root positions, rotations, contacts and text vectors."""
+        return tuple(torch.cat(h)[-k:].to(device) for h in (self.pos, self.rot, self.con, self.temb))
+
+    def append(self, pos, rot, con, temb, goal: int, text: str) -> None:
+        n = len(pos)
+        self.pos.append(pos.cpu())
+        self.rot.append(rot.cpu())
+        self.con.append(con.cpu())
+        self.temb.append(temb.cpu())
+        self.goal_index.append(np.full(n, goal, np.int64))
+        self.texts.extend([text] * n)
+
+
+@dataclass
+class SubGoal:
+    """Where one segment aims: world xy, support height, heading (radians)."""
+
+    xy: torch.Tensor  # (2,)
+    z: float
+    heading: float
+    final: bool  # the goal itself: this segment may arrive
+
+
+@dataclass
+class Segment:
+    """One prepared window: its canonical frame and every conditioning input."""
+
+    goal: Goal
+    sub: SubGoal
+    frame: Frame  # the window's canonical frame
+    target: torch.Tensor  # (1, 5) the sub-goal (x, y, z, cos, sin) in ``frame``
+    goal_vec: torch.Tensor | None  # the goal token (first-frame ablation), else None
+    patch: HeightPatch
+    seed_x: torch.Tensor  # (1, k, D) normalised seed features
+    text: torch.Tensor  # (1, N, 64) per-frame text vectors
+    text_ids: torch.Tensor  # (1, N - k) the new frames' text id
+    emb: torch.Tensor  # (1, 64) the goal's text vector
+    path: list[torch.Tensor]  # [root (1, N, 3), heading (1, N)] in ``frame``: where scene tokens are read
+
+
+def _planned_subgoal(planner, cur, goal, reach: float):
+    """(x, y, support z, heading) one reach along the planned path, or None (no planner, or no
+    path from where the character stands now, e.g. it cut a corner into an obstacle's margin:
+    that segment then aims straight at the goal)."""
+    if planner is None:
+        return None
+    from scenic_usd.scene.planner import PLAN_SNAP_M, PlanningError, plan_path
+
+    xy = cur[:2].detach().cpu().numpy().astype(np.float64)
+    try:
+        path = plan_path(planner, xy, goal.position, max_step=goal.max_step_m,
+                         goal_heading=math.radians(goal.heading_deg),
+                         goal_name=goal.name, snap=PLAN_SNAP_M)
+    except PlanningError:
+        return None
+    return path.next_subgoal(xy, reach)
 
 
 class ScenicPipeline:
@@ -165,16 +241,26 @@ class ScenicPipeline:
         model, bundle = load_model(path, device)
         return cls(model, bundle, text, device)
 
+    def make_sampler(self, sampler: str = "ddpm", steps: int | None = None, eta: float = 0.0):
+        """The sampler over this model's schedule: the one owner of the number of steps."""
+        if sampler == "ddpm" and steps not in (None, self.schedule.num_steps):
+            raise InputError("--steps", f"ddpm takes all {self.schedule.num_steps} steps of this model's schedule; "
+                                        "pass --sampler ddim for fewer")
+        return make_sampler(self.schedule, sampler, steps, eta)
+
+    def denoising_steps(self, sampler: str = "ddpm", steps: int | None = None) -> int:
+        return len(self.make_sampler(sampler, steps).timesteps)
+
     # ------------------------------------------------------------------ helpers
-    def rest_seed(self, start, heading_deg: float):
+    def standing_seed(self, start, heading_deg: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(root (k, 3), rot6d (k, 22, 6), contacts (k, 4)): the model's standing seed (or, for a
+        model without one, the arms-down rest pose) on the ground point ``start``."""
         k = self.cfg.n_seed
-        h = math.radians(heading_deg)
-        c, s = math.cos(h), math.sin(h)
-        rot = torch.eye(3).repeat(k, N_JOINTS, 1, 1)
-        rot[:, 0] = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        pos = torch.tensor(start, dtype=torch.float32).reshape(1, 3).repeat(k, 1)
-        pos[:, 2] += body_constants()["pelvis_height"]
-        return pos, matrix_to_rotation_6d(rot), torch.ones(k, 4)
+        seed = self.bundle.stand_seed
+        if seed is None or len(seed[0]) != k:
+            seed = arms_down_seed(k, body_constants()["pelvis_height"])
+        pos, rot = place_seed(seed[0], seed[1], start, heading_deg)
+        return pos, rot, torch.ones(k, 4)
 
     def _decode_world(self, x0: torch.Tensor, frame: Frame):
         """Normalised features -> world joints (B, N, 22, 3), proxy points, contacts, root, 6D."""
@@ -185,6 +271,169 @@ class ScenicPipeline:
         bc = body_constants()
         pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
         return joints, pts, con, pos, mats
+
+    # ------------------------------------------------------------------ rollout steps
+    def start_state(self, goals: list[Goal], surface, start, start_heading_deg: float, seed_motion: dict | None,
+                    cfg: RolloutConfig) -> RolloutState:
+        k, dev = self.cfg.n_seed, self.device
+        pelvis_h = body_constants()["pelvis_height"]
+        if seed_motion is not None:
+            rp = torch.as_tensor(np.asarray(seed_motion["root_pos"]), dtype=torch.float32)
+            lr = torch.as_tensor(np.asarray(seed_motion["local_rot"]), dtype=torch.float32)
+            if rp.ndim != 2 or len(rp) < k or lr.shape != (len(rp), N_JOINTS, 3, 3):
+                raise InputError("seed_motion", f"needs root_pos (F, 3) and local_rot (F, 22, 3, 3) with F >= {k}")
+            con = seed_motion.get("contacts")
+            con = torch.ones(len(rp), 4) if con is None else torch.as_tensor(np.asarray(con), dtype=torch.float32)
+            pos, rot6d, con = rp[-k:], matrix_to_rotation_6d(lr[-k:]), con[-k:]
+            ground = ground_height(surface, pos[-1].numpy(), float(pos[-1, 2]) - pelvis_h)
+        else:
+            ground = float(start[2])
+            pos, rot6d, con = self.standing_seed(start, start_heading_deg)
+        first = goals[0].text
+        emb = torch.from_numpy(self.text.embed([first])).to(dev)
+        state = RolloutState([], [], [], [], [], [], blend=TextBlendState(), ground=ground,
+                             reached=[False] * len(goals))
+        state.blend = TextBlendState(emb, emb, emb, torch.tensor([float(cfg.blend_frames)], device=dev),
+                                     torch.tensor([state.text_id(first)], device=dev))
+        state.append(pos, rot6d, con, emb.expand(k, -1), 0, first)
+        return state
+
+    def plan_subgoal(self, state: RolloutState, goal: Goal, surface, planner, reach: float) -> SubGoal:
+        dev = self.device
+        cur = state.pos[-1][-1].to(dev)
+        gxy = torch.tensor(goal.position[:2], dtype=torch.float32, device=dev)
+        at_goal = SubGoal(gxy, float(goal.position[2]), math.radians(goal.heading_deg), final=True)
+        planned = _planned_subgoal(planner, cur, goal, reach)
+        if planned is not None:  # along the path around obstacles (scene.planner), re-planned here
+            if np.allclose(planned[:2], goal.position[:2], atol=1e-4):
+                return at_goal
+            return SubGoal(torch.tensor(planned[:2], dtype=torch.float32, device=dev), float(planned[2]),
+                           float(planned[3]), final=False)
+        dvec = gxy - cur[:2]
+        dist = float(dvec.norm())
+        if dist <= reach:
+            return at_goal
+        xy = cur[:2] + dvec / dist * reach
+        guess = state.ground + reach / dist * (goal.position[2] - state.ground)
+        z = ground_height(surface, (float(xy[0]), float(xy[1]), max(state.ground, goal.position[2]) + STEP_UP), guess)
+        return SubGoal(xy, z, math.atan2(float(dvec[1]), float(dvec[0])), final=False)
+
+    def prepare_segment(self, state: RolloutState, goal: Goal, sub: SubGoal, surface, cfg: RolloutConfig) -> Segment:
+        dev, k, n = self.device, self.cfg.n_seed, self.cfg.n_frames
+        seed_pos, seed_rot, seed_con, seed_temb = state.last(k, dev)
+        goal_frame = Frame(torch.cat([sub.xy, torch.tensor([sub.z], device=dev)])[None], torch.tensor([sub.heading], device=dev))
+        if self.cfg.canonicalization:
+            frame, goal_vec = goal_frame, None
+        else:
+            g0 = ground_height(surface, seed_pos[0].cpu().numpy(), state.ground)
+            frame = Frame(torch.cat([seed_pos[0, :2], torch.tensor([g0], device=dev)])[None],
+                          heading_from_6d(seed_rot[0, 0])[None])
+            goal_vec = goal_vector(goal_frame, frame)
+        mid = (0.5 * (seed_pos[-1, :2] + sub.xy)).cpu().numpy()
+        ground = max(state.ground, sub.z)
+        patch = (HeightPatch.from_surface(surface, mid, ground) if surface is not None
+                 else HeightPatch.flat(state.ground, tuple(mid))).to(dev)
+        p_c, r_c = to_canonical(seed_pos[None], seed_rot[None], frame)
+        seed_x = self.normalizer.normalize(pack_features(r_c, p_c, seed_con[None]))
+        emb = torch.from_numpy(self.text.embed([goal.text])).to(dev)
+        ids = torch.full((1, n - k), state.text_id(goal.text), device=dev)
+        fut_emb, _ = blend_text_sequence(emb[None].expand(1, n - k, -1), ids, cfg.blend_frames, state.blend)
+        text = torch.cat([seed_temb[None], fut_emb], 1)
+        # the scene path starts as the straight line to the sub-goal; each step's x0 replaces it
+        target = goal_vector(goal_frame, frame)
+        pelvis = target[:, :3] + torch.tensor([0.0, 0.0, body_constants()["pelvis_height"]], device=dev)
+        seed_heading = heading_from_6d(r_c[..., 0, :])
+        path = list(straight_path(p_c, seed_heading, pelvis, torch.atan2(target[:, 4], target[:, 3]), n))
+        return Segment(goal, sub, frame, target, goal_vec, patch, seed_x, text, ids, emb, path)
+
+    def denoise(self, seg: Segment, sampler, generator: torch.Generator, cfg: RolloutConfig,
+                on_step: Callable[[int], None] | None = None) -> torch.Tensor:
+        """x0 (1, N, D) of the segment: the reverse process, then the final-step guidance."""
+        dev, k = self.device, self.cfg.n_seed
+        cfg_on = cfg.cfg_scale != 1.0
+        drop = torch.tensor([False, True], device=dev) if cfg_on else None
+        seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
+
+        def model_fn(x_t, t, i):
+            tt = torch.full((1,), t, device=dev, dtype=torch.long)
+            ab = self.schedule.alphas_cumprod[tt]
+            scene = scene_features(seg.path[0], seg.path[1], seg.frame, seg.patch) if self.cfg.scene_embedding else None
+            if cfg_on:  # conditional and unconditional in one batch of 2
+                rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
+                x0c, x0u = self.model(rep(x_t), tt.expand(2), rep(seg.seed_x), rep(seg.text), rep(scene),
+                                      rep(seg.goal_vec), text_drop=drop, alpha_bar=ab.expand(2)).chunk(2)
+                x0 = torch.cat([seg.seed_x, (x0u + cfg.cfg_scale * (x0c - x0u))[:, k:]], 1)
+            else:
+                x0 = self.model(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
+            rp, hd = root_path(x0, self.normalizer)
+            seg.path = [torch.cat([seed_path[0], rp[:, k:]], 1), torch.cat([seed_path[1], hd[:, k:]], 1)]
+            if on_step is not None:
+                on_step(i)
+            return x0
+
+        x0 = sample(model_fn, sampler, (1, self.cfg.n_frames, self.cfg.feature_dim), generator,
+                    final_fn=lambda x: self.guide(seg, x, cfg.guidance))
+        return torch.cat([seg.seed_x, x0[:, k:]], 1)
+
+    def guide(self, seg: Segment, x0: torch.Tensor, gcfg: GuidanceConfig) -> torch.Tensor:
+        """The final-step physics and smoothness guidance; a final approach adds the goal term
+        at its arrival frame (the future frame whose root is nearest the goal in x0)."""
+        if not gcfg.enabled:
+            return x0
+        k = self.cfg.n_seed
+        goal_fn = None
+        if seg.sub.final:
+            with torch.no_grad():
+                rp, _ = root_path(x0, self.normalizer)
+                arrive = k + int((rp[0, k:, :2] - seg.target[0, :2]).norm(dim=-1).argmin())
+            target_h = torch.atan2(seg.target[:, 4], seg.target[:, 3])
+
+            def goal_fn(x):
+                rp_, hd_ = root_path(x, self.normalizer)
+                return goal_loss(rp_[:, arrive, :2], hd_[:, arrive], seg.target[:, :2], target_h)
+
+        dec = lambda x: self._decode_world(x, seg.frame)[:3]  # noqa: E731
+        # smooth the rotation and root channels, never the contact ones
+        return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
+                        smooth_dims=N_JOINTS * 6 + 3, goal_fn=goal_fn)
+
+    def accept_frames(self, state: RolloutState, seg: Segment, x0: torch.Tensor, last_goal: bool,
+                      cfg: RolloutConfig) -> bool:
+        """Append the segment's new frames (up to its arrival frame, if it arrived); True when
+        the active goal was reached."""
+        k = self.cfg.n_seed
+        _, _, con, pos_w, mats = self._decode_world(x0, seg.frame)
+        new_pos, new_rot, new_con = pos_w[0, k:], matrix_to_rotation_6d(mats[0, k:]), (con[0, k:] > 0.5).float()
+        g = seg.goal
+        gxy = torch.tensor(g.position[:2], dtype=torch.float32, device=new_pos.device)
+        dxy = (new_pos[:, :2] - gxy).norm(dim=-1)
+        ok = dxy <= g.tolerance_m
+        if last_goal:
+            hd = heading_from_6d(new_rot[:, 0])
+            ok &= wrap_angle(hd - math.radians(g.heading_deg)).abs() <= math.radians(cfg.heading_tolerance_deg)
+        arrived = bool(ok.any())
+        keep = int(torch.where(ok, dxy, torch.full_like(dxy, math.inf)).argmin()) + 1 if arrived else len(new_pos)
+        temb, state.blend = blend_text_sequence(seg.emb[None].expand(1, keep, -1), seg.text_ids[:, :keep],
+                                                cfg.blend_frames, state.blend)
+        state.append(new_pos[:keep], new_rot[:keep], new_con[:keep], temb[0], state.active, g.text)
+        return arrived
+
+    def finish(self, state: RolloutState, surface, cfg: RolloutConfig, steps: int) -> GenerationResult:
+        k = self.cfg.n_seed
+        pos = torch.cat(state.pos).numpy().astype(np.float32)
+        rot = rotation_6d_to_matrix(torch.cat(state.rot)).numpy().astype(np.float32)
+        con = torch.cat(state.con).numpy().astype(np.float32)
+        if cfg.foot_cleanup:
+            pos, rot, con = self.cleanup(pos, rot, con)
+        s = 0 if cfg.include_seed else k
+        return GenerationResult(
+            root_pos=pos[s:], local_rot=rot[s:], contacts=con[s:].astype(np.float32),
+            texts=state.texts[s:], goal_index=np.concatenate(state.goal_index)[s:], reached=state.reached,
+            segments=state.segments, n_seed=k if s == 0 else 0, fps=self.bundle.fps, steps=steps,
+        )
+
+    def cleanup(self, pos: np.ndarray, rot: np.ndarray, con: np.ndarray):
+        return pos, rot, con
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
@@ -200,7 +449,7 @@ class ScenicPipeline:
         planner=None,
         **overrides,
     ) -> GenerationResult:
-        """Generate motion visiting ``goals`` in order.
+        """Generate motion visiting ``goals`` in order (the steps of the module docstring).
 
         surface: a ``SurfaceField`` (or anything with ``height_below``), or None for flat
         ground at the start's height. start: ground position (x, y, z) of the character;
@@ -214,162 +463,28 @@ class ScenicPipeline:
         goals = list(goals)
         if not goals:
             raise InputError("goals", "at least one goal is needed")
-        dev, k, n = self.device, self.cfg.n_seed, self.cfg.n_frames
-        gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-        sampler = make_sampler(self.schedule, cfg.sampler, cfg.steps, cfg.eta)
+        sampler = self.make_sampler(cfg.sampler, cfg.steps, cfg.eta)
         nsteps = len(sampler.timesteps)
-        bc = body_constants()
-        pelvis_h = bc["pelvis_height"]
-
-        # -- history (world): lists of per-frame tensors
-        if seed_motion is not None:
-            rp = torch.as_tensor(np.asarray(seed_motion["root_pos"]), dtype=torch.float32)
-            lr = torch.as_tensor(np.asarray(seed_motion["local_rot"]), dtype=torch.float32)
-            if rp.ndim != 2 or len(rp) < k or lr.shape != (len(rp), N_JOINTS, 3, 3):
-                raise InputError("seed_motion", f"needs root_pos (F, 3) and local_rot (F, 22, 3, 3) with F >= {k}")
-            con = seed_motion.get("contacts")
-            con = torch.ones(len(rp), 4) if con is None else torch.as_tensor(np.asarray(con), dtype=torch.float32)
-            pos, rot6d, con = rp[-k:], matrix_to_rotation_6d(lr[-k:]), con[-k:]
-            ground0 = ground_height(surface, pos[-1].numpy(), float(pos[-1, 2]) - pelvis_h)
-        else:
-            ground0 = float(start[2])
-            pos, rot6d, con = self.rest_seed(start, start_heading_deg)
-        H_pos, H_rot, H_con = [pos], [rot6d], [con]
-        H_goal = [np.zeros(k, np.int64)]
-        H_text = [[goals[0].text] * k]
-        text_ids: dict[str, int] = {}
-        tid = lambda t: text_ids.setdefault(t, len(text_ids))  # noqa: E731
-        first_emb = torch.from_numpy(self.text.embed([goals[0].text])).to(dev)
-        H_temb = [first_emb.expand(k, -1)]
-        blend = TextBlendState(first_emb, first_emb, first_emb, torch.tensor([float(cfg.blend_frames)], device=dev),
-                               torch.tensor([tid(goals[0].text)], device=dev))
-        ground = ground0
-        gi = 0
-        reached = [False] * len(goals)
-        n_frames_out = k
-        segments = 0
-
-        for seg in range(cfg.max_segments):
-            segments = seg + 1
-            g = goals[gi]
-            seed_pos = torch.cat(H_pos)[-k:].to(dev)
-            seed_rot = torch.cat(H_rot)[-k:].to(dev)
-            seed_con = torch.cat(H_con)[-k:].to(dev)
-            cur = seed_pos[-1]
-            ground = ground_height(surface, cur.cpu().numpy(), ground)
-            # -- sub-goal
-            gxy = torch.tensor(g.position[:2], dtype=torch.float32, device=dev)
-            new_emb = torch.from_numpy(self.text.embed([g.text])).to(dev)
-            reach = cfg.reach_m if cfg.reach_m is not None else self.bundle.reach_for(new_emb[0].cpu().numpy())
-            dvec = gxy - cur[:2]
-            dist = float(dvec.norm())
-            planned = _planned_subgoal(planner, cur, g, reach)
-            if planned is not None:  # along the path around obstacles (scene.planner), re-planned here
-                sub_xy = torch.tensor(planned[:2], dtype=torch.float32, device=dev)
-                sub_h, sub_z = float(planned[3]), float(planned[2])
-                if np.allclose(planned[:2], g.position[:2], atol=1e-4):  # the final approach: the goal itself
-                    sub_z = float(g.position[2])
-            elif dist > reach:
-                sub_xy = cur[:2] + dvec / dist * reach
-                sub_h = math.atan2(float(dvec[1]), float(dvec[0]))
-                a = reach / dist
-                guess = ground + a * (g.position[2] - ground)
-                sub_z = ground_height(surface, (float(sub_xy[0]), float(sub_xy[1]), max(ground, g.position[2]) + STEP_UP),
-                                     guess)
-            else:
-                sub_xy, sub_h, sub_z = gxy, math.radians(g.heading_deg), float(g.position[2])
-            goal_frame = Frame(torch.cat([sub_xy, torch.tensor([sub_z], device=dev)])[None], torch.tensor([sub_h], device=dev))
-            if self.cfg.canonicalization:
-                frame = goal_frame
-                goal_vec = None
-            else:
-                g0 = ground_height(surface, seed_pos[0].cpu().numpy(), ground)
-                frame = Frame(torch.cat([seed_pos[0, :2], torch.tensor([g0], device=dev)])[None],
-                              heading_from_6d(seed_rot[0, 0])[None])
-                goal_vec = goal_vector(goal_frame, frame)
-            mid = (0.5 * (cur[:2] + sub_xy)).cpu().numpy()
-            patch = HeightPatch.from_surface(surface, mid, max(ground, sub_z)).to(dev) if surface is not None \
-                else HeightPatch.flat(ground0, tuple(mid)).to(dev)
-
-            # -- seed features, text
-            p_c, r_c = to_canonical(seed_pos[None], seed_rot[None], frame)
-            seed_x = self.normalizer.normalize(pack_features(r_c, p_c, seed_con[None]))
-            ids = torch.full((1, n - k), tid(g.text), device=dev)
-            fut_emb, _ = blend_text_sequence(new_emb[None].expand(1, n - k, -1), ids, cfg.blend_frames, blend)
-            text = torch.cat([torch.cat(H_temb)[-k:][None].to(dev), fut_emb], 1)
-
-            # -- scene path: straight-line guess first, then each step's x0 estimate
-            seed_heading = heading_from_6d(r_c[..., 0, :])
-            gv = goal_vector(goal_frame, frame)
-            tgt = gv[:, :3] + torch.tensor([0.0, 0.0, pelvis_h], device=dev)
-            path = list(straight_path(p_c, seed_heading, tgt, torch.atan2(gv[:, 4], gv[:, 3]), n))
-            cfg_on = cfg.cfg_scale != 1.0
-            drop = torch.tensor([False, True], device=dev) if cfg_on else None
-
-            def model_fn(x_t, t, i, seg=seg):
-                tt = torch.full((1,), t, device=dev, dtype=torch.long)
-                ab = self.schedule.alphas_cumprod[tt]
-                scene = scene_features(path[0], path[1], frame, patch) if self.cfg.scene_embedding else None
-                if cfg_on:
-                    rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
-                    x0c, x0u = self.model(rep(x_t), tt.expand(2), rep(seed_x), rep(text), rep(scene), rep(goal_vec),
-                                          text_drop=drop, alpha_bar=ab.expand(2)).chunk(2)
-                    x0 = x0u + cfg.cfg_scale * (x0c - x0u)
-                    x0 = torch.cat([seed_x, x0[:, k:]], 1)
-                else:
-                    x0 = self.model(x_t, tt, seed_x, text, scene, goal_vec, alpha_bar=ab)
-                rp_, hd_ = root_path(x0, self.normalizer)
-                path[0] = torch.cat([p_c, rp_[:, k:]], 1)
-                path[1] = torch.cat([seed_heading, hd_[:, k:]], 1)
-                if progress is not None:
-                    progress(ProgressEvent(seg, cfg.max_segments, i + 1, nsteps, n_frames_out, gi))
-                return x0
-
-            def final_fn(x0):
-                if not cfg.guidance.enabled:
-                    return x0
-                dec = lambda x: self._decode_world(x, frame)[:3]  # noqa: E731
-                # smooth the rotation and root channels, never the contact ones
-                return guide_x0(x0, dec, patch.sample, bc["foot_heights"].to(dev), cfg.guidance, n_fixed=k,
-                                smooth_dims=N_JOINTS * 6 + 3)
-
-            x0 = sample(model_fn, sampler, (1, n, self.cfg.feature_dim), gen, final_fn=final_fn)
-            x0 = torch.cat([seed_x, x0[:, k:]], 1)
-            _, _, con_new, pos_w, mats = self._decode_world(x0, frame)
-            new_pos, new_rot = pos_w[0, k:], matrix_to_rotation_6d(mats[0, k:])
-            new_con = (con_new[0, k:] > 0.5).float()
-            # -- goal reached?
-            m = n - k
-            dxy = (new_pos[:, :2] - gxy).norm(dim=-1)
-            ok = dxy <= g.tolerance_m
-            last = gi == len(goals) - 1
-            if last:
-                hd = heading_from_6d(new_rot[:, 0])
-                ok &= wrap_angle(hd - math.radians(g.heading_deg)).abs() <= math.radians(cfg.heading_tolerance_deg)
-            hit = torch.nonzero(ok).flatten()
-            keep = int(hit[0]) + 1 if len(hit) else m
-            H_pos.append(new_pos[:keep].cpu())
-            H_rot.append(new_rot[:keep].cpu())
-            H_con.append(new_con[:keep].cpu())
-            H_goal.append(np.full(keep, gi, np.int64))
-            H_text.append([g.text] * keep)
-            kept_emb, blend = blend_text_sequence(new_emb[None].expand(1, keep, -1), ids[:, :keep], cfg.blend_frames, blend)
-            H_temb.append(kept_emb[0])
-            n_frames_out += keep
-            if len(hit):
-                reached[gi] = True
-                if last:
+        gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+        state = self.start_state(goals, surface, start, start_heading_deg, seed_motion, cfg)
+        for seg_i in range(cfg.max_segments):
+            state.segments = seg_i + 1
+            goal = goals[state.active]
+            state.ground = ground_height(surface, state.pos[-1][-1].numpy(), state.ground)
+            reach = cfg.reach_m if cfg.reach_m is not None else \
+                self.bundle.reach_for(self.text.embed([goal.text])[0])
+            sub = self.plan_subgoal(state, goal, surface, planner, reach)
+            seg = self.prepare_segment(state, goal, sub, surface, cfg)
+            on_step = None
+            if progress is not None:
+                frames, gi = state.frames, state.active
+                on_step = lambda i: progress(ProgressEvent(seg_i, cfg.max_segments, i + 1, nsteps, frames, gi))  # noqa: E731
+            x0 = self.denoise(seg, sampler, gen, cfg, on_step)
+            last_goal = state.active == len(goals) - 1
+            if self.accept_frames(state, seg, x0, last_goal, cfg):
+                state.reached[state.active] = True
+                if last_goal:
                     break
-                gi += 1
+                state.active += 1
+        return self.finish(state, surface, cfg, nsteps)
 
-        pos = torch.cat(H_pos).numpy()
-        rot = rotation_6d_to_matrix(torch.cat(H_rot)).numpy()
-        con = torch.cat(H_con).numpy()
-        goal_idx = np.concatenate(H_goal)
-        texts = [t for chunk in H_text for t in chunk]
-        s = 0 if cfg.include_seed else k
-        return GenerationResult(
-            root_pos=pos[s:].astype(np.float32), local_rot=rot[s:].astype(np.float32), contacts=con[s:].astype(np.float32),
-            texts=texts[s:], goal_index=goal_idx[s:], reached=reached, segments=segments,
-            n_seed=k if s == 0 else 0, fps=self.bundle.fps,
-        )

@@ -223,6 +223,19 @@ def fit_normalizer(data: MotionWindows, mcfg: DenoiserConfig, chunk: int = 512) 
     return Normalizer.fit(chunks())
 
 
+def data_standing_seed(data: MotionWindows, n_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rollout's first seed: the medoid standing window of the training data
+    (``scenic_usd.model.seed.standing_seed``), the ground read from each window's patch."""
+    from scenic_usd.model.seed import standing_seed
+
+    def ground(idx: np.ndarray) -> np.ndarray:
+        b = data.batch(idx)
+        return HeightPatch(b["patch"], b["patch_cell"]).sample(b["root_pos"][:, n_seed - 1, None, :2])[:, 0].numpy()
+
+    stand = data.classes.index("stand") if "stand" in data.classes else None
+    return standing_seed(data.root_pos, data.rot6d, ground, data.label_ids, stand, n_seed)
+
+
 def travel_stats(data: MotionWindows, n_seed: int) -> tuple[float, np.ndarray]:
     """Sub-goal spacing for the rollout: the median horizontal distance from the last seed frame
     to the window's end, over all windows and per text (by the last frame's text; texts never
@@ -385,6 +398,8 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
             known_texts=tuple(train_data.texts), known_text_emb=text_train.numpy(), known_text_reach=text_reach,
             fps=int(train_data.meta.get("fps", 30)), reach_m=reach, schedule=schedule.to_dict(),
         )
+    if bundle.stand_seed is None:  # also for runs begun before the standing seed existed
+        bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)
     normalizer = normalizer.to(device)
     text_train, text_test = text_train.to(device), (text_test.to(device) if text_test is not None else None)
 
