@@ -101,3 +101,23 @@ def test_the_models_schedule_owns_the_number_of_steps():
     assert len(events) == 50 and events[-1].steps == 50 and r.steps == 50
     with pytest.raises(ValueError, match="all 50 steps"):
         pipe.denoising_steps("ddpm", 100)
+
+
+def test_warp_to_goal_lands_the_last_frame_and_leaves_the_first():
+    from scenic_usd.model.features import heading_from_6d
+    from scenic_usd.model.pipeline import warp_to_goal
+
+    m = 30
+    pos = torch.zeros(m, 3)
+    pos[:, 0] = torch.linspace(0.04, 1.2, m)  # walking along +X
+    pos[:, 2] = 0.93
+    rot = torch.zeros(m, 22, 6)
+    rot[..., 0], rot[..., 4] = 1.0, 1.0
+    goal, heading = torch.tensor([1.25, 0.06]), 0.3
+    wp, wr = warp_to_goal(pos, rot, goal, heading)
+    assert torch.allclose(wp[-1, :2], goal, atol=1e-5)
+    assert abs(float(heading_from_6d(wr[-1, 0])) - heading) < 1e-5
+    assert float((wp[0] - pos[0]).norm()) < 0.005  # the junction with the seed does not move
+    assert torch.equal(wp[:, 2], pos[:, 2]) and torch.equal(wr[:, 1:], rot[:, 1:])
+    steps = wp[:, :2].diff(dim=0).norm(dim=-1)
+    assert float(steps.max()) < 1.3 * float(pos[:, :2].diff(dim=0).norm(dim=-1).max())  # no pop

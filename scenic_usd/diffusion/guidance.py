@@ -58,7 +58,7 @@ class GuidanceConfig:
     smooth_lambda: float = 3.0  # Whittaker smoothing of the pose channels before and after (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
-    goal_weight: float = 30.0
+    goal_weight: float = 100.0
     enabled: bool = True
 
     def to_dict(self) -> dict:
@@ -91,11 +91,14 @@ def smoothness_loss(joints: torch.Tensor) -> torch.Tensor:
     return acc.pow(2).sum(-1).mean()
 
 
-def goal_loss(root_xy: torch.Tensor, heading: torch.Tensor, target_xy: torch.Tensor, target_heading) -> torch.Tensor:
+def goal_loss(root_xy: torch.Tensor, heading: torch.Tensor, target_xy: torch.Tensor, target_heading,
+              heading_weight: float = 4.0) -> torch.Tensor:
     """root_xy (B, 2), heading (B,) at the arrival frame -> mean of |xy - target|^2 (metres^2)
-    + (1 - cos(heading error)); 1 - cos is smooth through +-pi and ~ err^2 / 2 near 0."""
+    + heading_weight (1 - cos(heading error)); 1 - cos is smooth through +-pi and ~ err^2 / 2
+    near 0, so the weight 4 prices 0.05 rad like 7 cm (with 1, goals were met to 3 mm but
+    headings only to 0.3 rad)."""
     d = (root_xy - target_xy.to(root_xy)).pow(2).sum(-1)
-    return (d + 1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading))).mean()
+    return (d + heading_weight * (1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading)))).mean()
 
 
 def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,

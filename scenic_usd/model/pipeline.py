@@ -12,7 +12,8 @@ what carries over between segments in a small :class:`RolloutState` and runs nam
    straight line to the goal: one reach ahead (how far training windows with the nearest known
    text travel in 30 frames, ``ModelBundle.reach_for``, or ``RolloutConfig.reach_m``), facing
    the direction of travel, at the ground height there. When the goal itself is within reach
-   the segment is the goal's *final approach*: the sub-goal is the goal with its heading.
+   (plus its tolerance) the segment is the goal's *final approach*: the sub-goal is the goal
+   with its heading.
 3. ``prepare_segment``: the window is canonicalised to the sub-goal (goal-centric model: a
    final approach then ends on the goal, as every training window ends on its canonical
    frame) or to its first frame with the sub-goal as the goal token (ablation); seed features,
@@ -27,6 +28,7 @@ what carries over between segments in a small :class:`RolloutState` and runs nam
    goal's ``tolerance_m`` (horizontal; for the last goal also ``heading_tolerance_deg``), the
    segment is cut at the arrival frame, the one closest to the goal (not the first inside the
    radius, which would leave every goal a tolerance away), and the next goal becomes active;
+   only a final approach arrives, so a goal is never met in passing a tolerance away;
    after the last goal the rollout ends. Otherwise all 30 frames are kept. It also ends after
    ``max_segments``.
 6. ``finish``: the contact clean-up (``scenic_usd.body.footlock``: labels with hysteresis, feet
@@ -70,6 +72,7 @@ from scenic_usd.model.features import (
     goal_vector,
     heading_from_6d,
     pack_features,
+    rotate_6d_z,
     to_canonical,
     unpack_features,
     wrap_angle,
@@ -203,12 +206,35 @@ class Segment:
     text_ids: torch.Tensor  # (1, N - k) the new frames' text id
     emb: torch.Tensor  # (1, 64) the goal's text vector
     path: list[torch.Tensor]  # [root (1, N, 3), heading (1, N)] in ``frame``: where scene tokens are read
+    arrival: int | None = None  # the frame the guidance put on the goal (final approach only)
+
+
+def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, goal_heading: float):
+    """Root positions (M, 3) and rotations (M, 22, 6) of an arriving segment, bent so its last
+    frame stands exactly on ``goal_xy`` facing ``goal_heading``: the remaining offset and yaw are
+    added with a smoothstep weight from 0 at the first frame to 1 at the last (motion warping,
+    Witkin and Popovic 1995). The guidance's goal term leaves a few millimetres and up to a
+    few tenths of a radian (its Adam steps are bounded); only an arrival within the goal's
+    tolerances is warped, so the correction stays that small."""
+    m = len(pos)
+    u = torch.linspace(0.0, 1.0, m + 1, device=pos.device)[1:]
+    w = u * u * (3 - 2 * u)  # smoothstep: no jump at the segment's start
+    dxy = goal_xy.to(pos) - pos[-1, :2]
+    dh = wrap_angle(torch.tensor(goal_heading, device=pos.device) - heading_from_6d(rot6d[-1, 0]))
+    # turn each frame about its own root by w * dh, then shift it by w * dxy: the last frame
+    # pivots in place (its position is kept) and lands on the goal
+    pivot = pos[-1, :2]
+    rel = pos[:, :2] - pivot
+    c, s_ = torch.cos(w * dh), torch.sin(w * dh)
+    xy = pivot + torch.stack([c * rel[:, 0] - s_ * rel[:, 1], s_ * rel[:, 0] + c * rel[:, 1]], -1) + w[:, None] * dxy
+    root = rotate_6d_z(rot6d[:, 0], w * dh)
+    return torch.cat([xy, pos[:, 2:]], -1), torch.cat([root[:, None], rot6d[:, 1:]], 1)
 
 
 def _planned_subgoal(planner, cur, goal, reach: float):
-    """(x, y, support z, heading) one reach along the planned path, or None (no planner, or no
-    path from where the character stands now, e.g. it cut a corner into an obstacle's margin:
-    that segment then aims straight at the goal)."""
+    """((x, y, support z, heading) one reach along the planned path, path length left from the
+    character to the goal), or None (no planner, or no path from where the character stands
+    now, e.g. it cut a corner into an obstacle's margin: that segment then aims straight)."""
     if planner is None:
         return None
     from scenic_usd.scene.planner import PLAN_SNAP_M, PlanningError, plan_path
@@ -220,7 +246,7 @@ def _planned_subgoal(planner, cur, goal, reach: float):
                          goal_name=goal.name, snap=PLAN_SNAP_M)
     except PlanningError:
         return None
-    return path.next_subgoal(xy, reach)
+    return path.next_subgoal(xy, reach), path.length - path.project(xy)
 
 
 class ScenicPipeline:
@@ -299,19 +325,24 @@ class ScenicPipeline:
         return state
 
     def plan_subgoal(self, state: RolloutState, goal: Goal, surface, planner, reach: float) -> SubGoal:
+        """The final approach (the goal itself) when the goal is within reach of this segment,
+        else one reach along the planned path or the straight line. "Within reach" allows the
+        goal's tolerance on top: a sub-goal a few centimetres short of the goal would leave the
+        goal to be met in passing, as far off as the tolerance."""
         dev = self.device
         cur = state.pos[-1][-1].to(dev)
         gxy = torch.tensor(goal.position[:2], dtype=torch.float32, device=dev)
         at_goal = SubGoal(gxy, float(goal.position[2]), math.radians(goal.heading_deg), final=True)
         planned = _planned_subgoal(planner, cur, goal, reach)
         if planned is not None:  # along the path around obstacles (scene.planner), re-planned here
-            if np.allclose(planned[:2], goal.position[:2], atol=1e-4):
+            row, left = planned
+            if left <= reach + goal.tolerance_m:
                 return at_goal
-            return SubGoal(torch.tensor(planned[:2], dtype=torch.float32, device=dev), float(planned[2]),
-                           float(planned[3]), final=False)
+            return SubGoal(torch.tensor(row[:2], dtype=torch.float32, device=dev), float(row[2]), float(row[3]),
+                           final=False)
         dvec = gxy - cur[:2]
         dist = float(dvec.norm())
-        if dist <= reach:
+        if dist <= reach + goal.tolerance_m:
             return at_goal
         xy = cur[:2] + dvec / dist * reach
         guess = state.ground + reach / dist * (goal.position[2] - state.ground)
@@ -386,6 +417,7 @@ class ScenicPipeline:
             with torch.no_grad():
                 rp, _ = root_path(x0, self.normalizer)
                 arrive = k + int((rp[0, k:, :2] - seg.target[0, :2]).norm(dim=-1).argmin())
+            seg.arrival = arrive
             target_h = torch.atan2(seg.target[:, 4], seg.target[:, 3])
 
             def goal_fn(x):
@@ -407,12 +439,19 @@ class ScenicPipeline:
         g = seg.goal
         gxy = torch.tensor(g.position[:2], dtype=torch.float32, device=new_pos.device)
         dxy = (new_pos[:, :2] - gxy).norm(dim=-1)
-        ok = dxy <= g.tolerance_m
+        ok = (dxy <= g.tolerance_m) & seg.sub.final  # only a final approach arrives (see plan_subgoal)
         if last_goal:
             hd = heading_from_6d(new_rot[:, 0])
             ok &= wrap_angle(hd - math.radians(g.heading_deg)).abs() <= math.radians(cfg.heading_tolerance_deg)
         arrived = bool(ok.any())
-        keep = int(torch.where(ok, dxy, torch.full_like(dxy, math.inf)).argmin()) + 1 if arrived else len(new_pos)
+        if not arrived:
+            keep = len(new_pos)
+        elif seg.arrival is not None and bool(ok[seg.arrival - k]):  # the frame guided onto the goal
+            keep = seg.arrival - k + 1
+        else:  # the closest approach
+            keep = int(torch.where(ok, dxy, torch.full_like(dxy, math.inf)).argmin()) + 1
+        if arrived:  # the residual left by the guidance, spread over the segment (motion warping)
+            new_pos, new_rot = warp_to_goal(new_pos[:keep], new_rot[:keep], gxy, math.radians(g.heading_deg))
         temb, state.blend = blend_text_sequence(seg.emb[None].expand(1, keep, -1), seg.text_ids[:, :keep],
                                                 cfg.blend_frames, state.blend)
         state.append(new_pos[:keep], new_rot[:keep], new_con[:keep], temb[0], state.active, g.text)
