@@ -231,6 +231,25 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
     return torch.cat([xy, pos[:, 2:]], -1), torch.cat([root[:, None], rot6d[:, 1:]], 1)
 
 
+FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far above it
+
+
+def foot_ground_fn(surface):
+    """points (N, 3) -> the walkable height below each (the surface's ``height_below`` probed just
+    above the joint, so stairs and storeys answer for the foot's own level; where there is none,
+    the joint's own height, which vetoes nothing). None without a surface (the clean-up then
+    estimates one ground for the clip)."""
+    if surface is None:
+        return None
+
+    def ground(points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        h = np.asarray(surface.height_below(pts + [0.0, 0.0, FOOT_PROBE_M]), np.float64)
+        return np.where(np.isfinite(h), h, pts[:, 2])
+
+    return ground
+
+
 def _planned_subgoal(planner, cur, goal, reach: float):
     """((x, y, support z, heading) one reach along the planned path, path length left from the
     character to the goal), or None (no planner, or no path from where the character stands
@@ -435,7 +454,8 @@ class ScenicPipeline:
         the active goal was reached."""
         k = self.cfg.n_seed
         _, _, con, pos_w, mats = self._decode_world(x0, seg.frame)
-        new_pos, new_rot, new_con = pos_w[0, k:], matrix_to_rotation_6d(mats[0, k:]), (con[0, k:] > 0.5).float()
+        # contacts stay probabilities until the clean-up labels them (hysteresis needs them)
+        new_pos, new_rot, new_con = pos_w[0, k:], matrix_to_rotation_6d(mats[0, k:]), con[0, k:].clamp(0.0, 1.0)
         g = seg.goal
         gxy = torch.tensor(g.position[:2], dtype=torch.float32, device=new_pos.device)
         dxy = (new_pos[:, :2] - gxy).norm(dim=-1)
@@ -463,7 +483,9 @@ class ScenicPipeline:
         rot = rotation_6d_to_matrix(torch.cat(state.rot)).numpy().astype(np.float32)
         con = torch.cat(state.con).numpy().astype(np.float32)
         if cfg.foot_cleanup:
-            pos, rot, con = self.cleanup(pos, rot, con)
+            pos, rot, con = self.cleanup(pos, rot, con, surface)
+        else:
+            con = (con > 0.5).astype(np.float32)
         s = 0 if cfg.include_seed else k
         return GenerationResult(
             root_pos=pos[s:], local_rot=rot[s:], contacts=con[s:].astype(np.float32),
@@ -471,8 +493,17 @@ class ScenicPipeline:
             segments=state.segments, n_seed=k if s == 0 else 0, fps=self.bundle.fps, steps=steps,
         )
 
-    def cleanup(self, pos: np.ndarray, rot: np.ndarray, con: np.ndarray):
-        return pos, rot, con
+    def cleanup(self, pos: np.ndarray, rot: np.ndarray, con: np.ndarray, surface=None):
+        """Contact labels with hysteresis and no run under 3 frames, feet pinned by two-bone IK
+        while in contact (``scenic_usd.body.footlock``): (root, local rotations, 0/1 labels). The
+        surface informs the labels (a foot high above it is not in contact); the pins keep the
+        clip's heights, since the guidance has already put the contact feet on the surface (pins
+        snapped to it left a stair foot out of the leg's reach, sliding 1.7 cm a frame)."""
+        from scenic_usd.body.footlock import cleanup_motion
+
+        pos, rot, con = cleanup_motion(pos, rot, con, height_fn=foot_ground_fn(surface), fps=float(self.bundle.fps),
+                                       snap_pins=False)
+        return pos.astype(np.float32), rot.astype(np.float32), con.astype(np.float32)
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
