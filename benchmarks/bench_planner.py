@@ -1,7 +1,7 @@
 """Path-planner benchmark: a 20 x 20 m room at 5 cm cells, corner to corner.
 
-Run: ``python benchmarks/bench_planner.py`` (a few seconds). ``run()`` returns rows {name, value,
-unit, note}.
+Run: ``python benchmarks/bench_planner.py`` (about a minute: two shots are generated).
+``run()`` returns rows {name, value, unit, note}.
 
 The room is a floor slab with four walls, an inner partition with a door, a table (top only)
 and a few furniture boxes, rasterised into a ``SurfaceField`` at 5 cm (401 x 401 cells). Timed:
@@ -11,17 +11,34 @@ pulling) and a re-plan on the cached grid (what a rollout pays per segment). The
 under 0.5 s for grid + first plan. Each time is the best of 3 (the machine is shared). The
 baseline, measured in the same run, is a textbook Python ``heapq`` A* over the same graph: the
 reason the planner uses scipy's compiled Dijkstra instead.
+
+The planner's share of a shot: ``generate`` on the furnished room sample (``samples/room.usda``,
+three goals with tables on the straight lines) with the shipped model (``SCENIC_BENCH_MODEL``
+names another), loaded beforehand as batch workers do, the shot written to a temporary folder;
+every planner call (``NavGrid.from_surface``, ``plan_path``, ``PlannedPath.next_subgoal``: the
+route checked before generating and the re-plan before each segment) is timed inside that same
+run (after a one-segment warm-up run that pays for lazy imports). Once with DDPM (100 steps,
+the default) and once with DDIM (20 steps). Texts come from a stand-in encoder so the
+sentence encoder's one-off load is not timed; torch runs on 1 thread (``SCENIC_BENCH_THREADS``),
+as in ``bench_generate``.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from scenic_usd.scene import planner as planner_module
 from scenic_usd.scene.planner import NavGrid, plan_path
 from scenic_usd.scene.surface import SurfaceField
+
+ROOM_SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "room.usda"
 
 
 def _box(lo, hi) -> trimesh.Trimesh:
@@ -87,6 +104,67 @@ def astar_python(grid, start, goal) -> tuple[float, int]:
     return float("inf"), len(done)
 
 
+@contextmanager
+def timed_planner():
+    """Time every planner call while inside: yields a dict with the total seconds and calls.
+    ``generate`` and the rollout import ``plan_path`` from the module at each call, so the
+    patched one is what they call."""
+    spent = {"s": 0.0, "calls": 0}
+
+    def wrap(fn):
+        def timed(*args, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kw)
+            finally:
+                spent["s"] += time.perf_counter() - t
+                spent["calls"] += 1
+        return timed
+
+    saved = (planner_module.plan_path, NavGrid.__dict__["from_surface"], planner_module.PlannedPath.next_subgoal)
+    planner_module.plan_path = wrap(saved[0])
+    NavGrid.from_surface = classmethod(wrap(saved[1].__func__))
+    planner_module.PlannedPath.next_subgoal = wrap(saved[2])
+    try:
+        yield spent
+    finally:
+        planner_module.plan_path, NavGrid.from_surface, planner_module.PlannedPath.next_subgoal = saved
+
+
+def _stand_in_encoder(texts):
+    from scenic_usd.model.text import RAW_DIM
+
+    return np.stack([np.random.default_rng(len(t)).normal(size=RAW_DIM) for t in texts]).astype(np.float32)
+
+
+def planner_share() -> list[dict]:
+    """Planning time inside whole ``generate`` runs of the furnished room sample."""
+    import torch
+
+    from scenic_usd.generate import DEFAULT_MODEL, GenerateOptions, generate, load_generator
+
+    torch.set_num_threads(int(os.environ.get("SCENIC_BENCH_THREADS", "1")))
+    model = os.environ.get("SCENIC_BENCH_MODEL") or DEFAULT_MODEL
+    loaded = load_generator(model, text_encoder=_stand_in_encoder)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        # warm-up: the first generate of a process pays for its lazy imports (seconds)
+        generate(ROOM_SAMPLE, GenerateOptions(sampler="ddim", steps=2, max_segments=1), write=False, loaded=loaded)
+        for name, opts in (("DDPM 100 steps", GenerateOptions(seed=0)),
+                           ("DDIM 20 steps", GenerateOptions(seed=0, sampler="ddim", steps=20))):
+            with timed_planner() as spent:
+                t = time.perf_counter()
+                result = generate(ROOM_SAMPLE, opts, output=Path(tmp) / "room_shot.usda", loaded=loaded)
+                total = time.perf_counter() - t
+            s = result.samples[0]
+            rows.append(dict(name=f"planner_share_room_{name.split()[0].lower()}",
+                             value=round(100 * spent["s"] / total, 1), unit="%",
+                             note=f"{spent['s']:.2f} s of planning ({spent['calls']} calls) in a {total:.1f} s "
+                                  f"generate of {ROOM_SAMPLE.name}, {name}: {len(s.root_pos)} frames, "
+                                  f"goals reached {sum(s.reached)}/{len(s.reached)}, model {Path(model).name}"))
+    return rows
+
+
 def run() -> list[dict]:
     v, f = room()
     field, dt_field = _best(lambda: SurfaceField.from_triangles(v, f, cell=0.05))
@@ -127,7 +205,7 @@ def run() -> list[dict]:
              note=f"corner to corner, {len(path.cells)} cells → {len(path.points)} polyline points "
                   f"(straight line {np.hypot(goal[0] - start[0], goal[1] - start[1]):.2f} m)"),
     ]
-    return rows
+    return rows + planner_share()
 
 
 if __name__ == "__main__":

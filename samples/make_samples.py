@@ -1,6 +1,8 @@
 """Rebuild the shipped sample stages from their specs with the scenic-usd CLI.
 
-    python samples/make_samples.py
+    python samples/make_samples.py              # every sample
+    python samples/make_samples.py room         # only the named ones (stairs, flat, rough, room)
+    python samples/make_samples.py --no-room    # all but the room
 
 Each sample is made by the same commands a user would type, so the samples double as an
 end-to-end check of ``convert`` and ``goals``.
@@ -50,7 +52,7 @@ def make_rough() -> None:
 
 
 def make_room() -> None:
-    from room import write_room_replica
+    from room import GOALS, SIT, SOFA, START, object_path, write_room_replica
 
     out = HERE / "room.usda"
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,17 +60,25 @@ def make_room() -> None:
         cwd = os.getcwd()
         os.chdir(tmp)  # so the stage records the source as "room_0", not a temporary path
         try:
-            run("convert", "room_0", "-o", out, "--force", "--start", "-1.5,-1.0,0,0")
+            run("convert", "room_0", "-o", out, "--force", "--start", ",".join(f"{v:g}" for v in START))
         finally:
             os.chdir(cwd)
-    run("goals", "add", out, "--at", "1.2,0.9,0", "--heading", "90", "--text", "walk to the sofa",
-        "--action", "sit", "--target", "/World/Scene/Geometry/room_0/object_6_sofa", "--snap")
+    for x, y, heading, text in GOALS:
+        run("goals", "add", out, "--at", f"{x:g},{y:g},0", "--heading", f"{heading:g}", "--text", text, "--snap")
+    x, y, heading, text = SIT
+    run("goals", "add", out, "--at", f"{x:g},{y:g},0", "--heading", f"{heading:g}", "--text", text,
+        "--action", "sit", "--target", object_path(SOFA), "--snap")
+
+
+SAMPLES = {"stairs": make_stairs, "flat": make_flat, "rough": make_rough, "room": make_room}
 
 
 if __name__ == "__main__":
     sys.path.insert(0, str(HERE))
-    make_stairs()
-    make_flat()
-    make_rough()
-    if "--no-room" not in sys.argv:
-        make_room()
+    names = [a for a in sys.argv[1:] if not a.startswith("-")] or list(SAMPLES)
+    unknown = sorted(set(names) - set(SAMPLES))
+    if unknown:
+        sys.exit(f"error: no sample {', '.join(unknown)}; the samples are {', '.join(SAMPLES)}")
+    for name in names:
+        if not (name == "room" and "--no-room" in sys.argv):
+            SAMPLES[name]()

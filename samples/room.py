@@ -1,6 +1,7 @@
 """A small living room written in the Replica layout, so the room sample goes through the real
 Replica converter: ``mesh.ply``, ``habitat/mesh_semantic.ply`` (per-face ``object_id``) and
-``habitat/info_semantic.json``. Geometry: a 5 x 4 m floor, four walls, a sofa and a table."""
+``habitat/info_semantic.json``. Geometry: a 6 x 5 m floor, four walls, a sofa, a coffee
+table and a dining table (tops on legs), a chair and a cabinet."""
 
 from __future__ import annotations
 
@@ -10,17 +11,55 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-OBJECTS = [  # (id, class, centre (x, y, z), size (x, y, z))
-    (1, "floor", (0.0, 0.0, -0.05), (5.0, 4.0, 0.1)),
-    (2, "wall", (0.0, 2.05, 1.25), (5.2, 0.1, 2.5)),
-    (3, "wall", (0.0, -2.05, 1.25), (5.2, 0.1, 2.5)),
-    (4, "wall", (2.55, 0.0, 1.25), (0.1, 4.0, 2.5)),
-    (5, "wall", (-2.55, 0.0, 1.25), (0.1, 4.0, 2.5)),
-    (6, "sofa", (1.2, 1.55, 0.22), (1.8, 0.8, 0.44)),  # seat
-    (6, "sofa", (1.2, 1.9, 0.6), (1.8, 0.15, 0.6)),  # back rest, same object
-    (7, "table", (1.2, 0.4, 0.23), (0.9, 0.5, 0.46)),
+ROOM = (6.0, 5.0)  # floor size in metres, centred on the origin; walls 2.5 m high outside it
+
+
+def _table(cx: float, cy: float, sx: float, sy: float, height: float, leg: float = 0.06):
+    """A top 4 cm thick on four legs: the floor under it is free, the top is not walkable."""
+    top = ((cx, cy, height - 0.02), (sx, sy, 0.04))
+    legs = [((cx + dx * (sx / 2 - leg / 2), cy + dy * (sy / 2 - leg / 2), (height - 0.04) / 2),
+             (leg, leg, height - 0.04)) for dx in (-1, 1) for dy in (-1, 1)]
+    return [top] + legs
+
+
+_FURNITURE = [  # (class, parts (centre (x, y, z), size (x, y, z))), in object id order from 6
+    ("sofa", [((1.4, 1.9, 0.22), (2.0, 0.7, 0.44)),  # seat
+              ((1.4, 2.35, 0.425), (2.0, 0.2, 0.85))]),  # back rest, same object
+    ("table", _table(1.4, 0.65, 1.0, 0.55, 0.42)),  # the coffee table
+    ("table", _table(-1.2, 0.0, 1.6, 0.9, 0.75)),  # the dining table
+    ("chair", [((-1.2, -0.75, 0.225), (0.45, 0.45, 0.45)),  # seat, at the dining table's south side
+               ((-1.2, -0.95, 0.675), (0.45, 0.05, 0.45))]),  # back rest
+    ("cabinet", [((1.6, -2.25, 0.45), (1.2, 0.45, 0.9))]),
 ]
-CLASSES = {"floor": 1, "wall": 2, "sofa": 3, "table": 4}
+_W, _D = ROOM[0] / 2, ROOM[1] / 2
+OBJECTS = [  # (id, class, centre (x, y, z), size (x, y, z)); one object may have several parts
+    (1, "floor", (0.0, 0.0, -0.05), (ROOM[0], ROOM[1], 0.1)),
+    (2, "wall", (0.0, _D + 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
+    (3, "wall", (0.0, -_D - 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
+    (4, "wall", (_W + 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
+    (5, "wall", (-_W - 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
+] + [(6 + k, cls, c, size) for k, (cls, parts) in enumerate(_FURNITURE) for c, size in parts]
+SOFA = 6  # object ids
+CLASSES = {"floor": 1, "wall": 2, "sofa": 3, "table": 4, "chair": 5, "cabinet": 6}
+PALETTE = {"floor": (170, 150, 120), "wall": (220, 220, 210), "sofa": (60, 90, 160), "table": (120, 80, 50),
+           "chair": (110, 75, 45), "cabinet": (150, 120, 90)}
+
+# The shot the sample is made for (make_samples.py): from the south-west corner to the far side
+# of the dining table, which lies on the straight line; on to the open floor south of the
+# coffee table; then to the sofa, with the coffee table on the straight line. The planner walks
+# around both tables.
+START = (-2.3, -1.9, 0.0, 60.0)  # x, y, z, heading (degrees)
+GOALS = [  # (x, y, heading, text)
+    (-1.2, 1.2, 0.0, "a person walks forward"),
+    (1.4, -0.4, 90.0, "a person walks forward"),
+]
+SIT = (1.4, 1.24, 90.0, "walk to the sofa")  # between the coffee table and the sofa: sit on it
+
+
+def object_path(oid: int) -> str:
+    """The prim path the Replica converter gives object ``oid``."""
+    cls = next(o[1] for o in OBJECTS if o[0] == oid)
+    return f"/World/Scene/Geometry/room_0/object_{oid}_{cls}"
 
 
 def _ply_bytes(points, colors, faces, object_ids=None) -> bytes:
@@ -49,14 +88,13 @@ def _ply_bytes(points, colors, faces, object_ids=None) -> bytes:
 def write_room_replica(folder: Path) -> Path:
     folder = Path(folder)
     (folder / "habitat").mkdir(parents=True, exist_ok=True)
-    palette = {"floor": (170, 150, 120), "wall": (220, 220, 210), "sofa": (60, 90, 160), "table": (120, 80, 50)}
     points, colors, faces, ids = [], [], [], []
     offset = 0
     for oid, cls, centre, size in OBJECTS:
         box = trimesh.creation.box(extents=size)
         box.apply_translation(centre)
         points.append(box.vertices)
-        colors.append(np.tile(palette[cls], (len(box.vertices), 1)))
+        colors.append(np.tile(PALETTE[cls], (len(box.vertices), 1)))
         faces.append(box.faces + offset)
         ids.append(np.full(len(box.faces), oid))
         offset += len(box.vertices)
@@ -65,14 +103,16 @@ def write_room_replica(folder: Path) -> Path:
     (folder / "mesh.ply").write_bytes(_ply_bytes(points, colors, faces))
     (folder / "habitat" / "mesh_semantic.ply").write_bytes(_ply_bytes(points, colors, faces, ids))
     objects = []
-    for oid in sorted(set(o[0] for o in OBJECTS)):
-        cls = next(o[1] for o in OBJECTS if o[0] == oid)
-        centre, size = next((o[2], o[3]) for o in OBJECTS if o[0] == oid)
-        objects.append({"id": oid, "class_id": CLASSES[cls], "class_name": cls,
-                        "oriented_bbox": {"abb": {"center": list(centre), "sizes": list(size)},
+    object_ids = sorted(set(o[0] for o in OBJECTS))
+    for oid in object_ids:
+        parts = [o for o in OBJECTS if o[0] == oid]
+        lo = np.min([np.subtract(c, np.divide(z, 2)) for _, _, c, z in parts], axis=0)
+        hi = np.max([np.add(c, np.divide(z, 2)) for _, _, c, z in parts], axis=0)
+        objects.append({"id": oid, "class_id": CLASSES[parts[0][1]], "class_name": parts[0][1],
+                        "oriented_bbox": {"abb": {"center": ((lo + hi) / 2).tolist(), "sizes": (hi - lo).tolist()},
                                           "orientation": {"rotation": [0, 0, 0, 1], "translation": [0, 0, 0]}}})
     info = {"classes": [{"id": i, "name": n} for n, i in CLASSES.items()], "objects": objects,
-            "id_to_label": [0] + [CLASSES[next(o[1] for o in OBJECTS if o[0] == oid)] for oid in range(1, 8)],
+            "id_to_label": [0] + [CLASSES[next(o[1] for o in OBJECTS if o[0] == oid)] for oid in object_ids],
             "gravity_dir": [0.0, 0.0, -1.0]}
     (folder / "habitat" / "info_semantic.json").write_text(json.dumps(info, indent=1))
     return folder

@@ -106,6 +106,67 @@ def test_huge_meshes_are_decimated():
     assert "decimated" in note and len(m.faces) <= 2200 and len(m.faces) > 500
 
 
+def test_scene_is_coloured_by_semantic_class():
+    """The room sample's floor, walls, tables and sofa each get their class colour (they were
+    one stored vertex colour each, the tables as brown as the floor)."""
+    from scenic_usd.preview.palette import FLOOR, STRUCTURE
+    from scenic_usd.preview.scene import load_preview
+
+    data = load_preview(SAMPLES / "room.usda")
+    colors = {m.label: np.asarray(m.color) for m in data.meshes}
+    assert {"floor", "wall", "table", "sofa", "chair", "cabinet"} <= set(colors)
+    assert all(m.point_colors is None and m.face_colors is None for m in data.meshes)  # one colour a mesh
+    assert tuple(colors["floor"]) == FLOOR and tuple(colors["wall"]) == STRUCTURE
+    furniture = [colors[c] for c in ("table", "sofa", "chair", "cabinet")]
+    for i, c in enumerate(furniture):
+        assert np.ptp(c) > 0.3, "furniture colours are saturated"
+        assert np.linalg.norm(c - colors["floor"]) > 0.3
+        assert all(np.linalg.norm(c - d) > 0.25 for d in furniture[i + 1:])
+    stored = load_preview(SAMPLES / "room.usda", semantic_colors=False).meshes
+    assert len(stored) == 1 and stored[0].point_colors is not None  # the stage's own displayColor
+    assert sum(len(m.faces) for m in data.meshes) == len(stored[0].faces)
+
+
+def test_subsets_colour_their_own_triangles_of_polygons(tmp_path):
+    """Two quads, the second one in a GeomSubset labelled "coffee table": its two triangles
+    become a mesh of their own in the table colour; the rest keeps the mesh's own label."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from scenic_usd.preview.palette import class_color
+    from scenic_usd.preview.scene import read_scene
+    from scenic_usd.stage.contract import StageFrame
+    from scenic_usd.stage.scene import author_labels
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Scene/Geometry/m")
+    mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                           (2, 0, 0.5), (3, 0, 0.5), (3, 1, 0.5), (2, 1, 0.5)])
+    mesh.CreateFaceVertexCountsAttr([4, 4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3, 4, 5, 6, 7])
+    author_labels(mesh.GetPrim(), {"class": ["floor"]})
+    sub = UsdGeom.Subset.CreateGeomSubset(mesh, "object_2", UsdGeom.Tokens.face, Vt.IntArray([1]), "semantics")
+    author_labels(sub.GetPrim(), {"class": ["Coffee_Table"], "object_id": ["2"]})
+    meshes, _ = read_scene(stage, StageFrame.of(stage))
+    by = {m.label: m for m in meshes}
+    assert set(by) == {"floor", "Coffee_Table"}
+    table = by["Coffee_Table"]
+    assert table.color == class_color("table") and len(table.faces) == 2 and len(table.points) == 4
+    assert np.allclose(table.points[:, 2], 0.5) and np.allclose(by["floor"].points[:, 2], 0.0)
+
+
+@pytest.mark.parametrize("label, group", [
+    ("floor", "floor"), ("stairs", "floor"), ("coffee table", "table"), ("Dining_Table", "table"),
+    ("table lamp", "appliance"), ("chest_of_drawers", "storage"), ("kitchen cabinet", "storage"),
+    ("chairs", "chair"), ("sofa", "sofa"), ("wall-plug", "structure"), ("vase", None),
+])
+def test_class_names_find_their_group(label, group):
+    from scenic_usd.preview.palette import UNKNOWN, class_color, class_group
+
+    assert class_group(label) == group
+    assert (class_color(label) == UNKNOWN) == (group is None)
+
+
 # ---------------------------------------------------------------------- rendering
 
 
@@ -280,3 +341,22 @@ def test_skeleton_is_drawn_when_there_is_no_body_mesh(shot, tmp_path):
         x, y = prev.pelvis_pixel(3)
     assert 0 <= x < W and 0 <= y < H
     _assert_not_blank(img)
+
+
+def test_the_rendered_room_shows_the_table_in_its_class_colour():
+    """Where the dining table's top projects, the image is the table's teal, not the floor."""
+    from scenic_usd.preview.render import Previewer
+    from scenic_usd.preview.scene import load_preview
+
+    data = load_preview(SAMPLES / "room.usda")
+    tops = [m for m in data.meshes if m.label == "table"]
+    assert tops
+    pts = tops[0].points
+    top = pts[pts[:, 2] > pts[:, 2].max() - 0.01]
+    dining = top[top[:, 0] < 0].mean(0)  # the table west of the origin
+    with Previewer(data, (W, H), "fixed") as prev:
+        img = prev.render(0).astype(int)
+        x, y = prev.project(dining[None])[0]
+    win = img[int(y) - 1: int(y) + 2, int(x) - 1: int(x) + 2].reshape(-1, 3)
+    r, g, b = np.median(win, axis=0)
+    assert g > r + 60 and b > r + 40, (r, g, b)

@@ -7,6 +7,7 @@
 * ``render.write_preview(data, out, frames, camera, size, fps)``: .mp4, .gif or a .png
   contact sheet, written atomically.
 * ``camera``: the follow, orbit and fixed camera paths.
+* ``palette``: scene colours by semantic class (``class_color("coffee table")``).
 * ``demo.make_demo_stage(stage, out)``: a shot with synthetic walking motion (tests, benchmark).
 
 ``scenic-usd preview`` (``scenic_usd.cli.preview``) is the command line.

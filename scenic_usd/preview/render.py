@@ -46,6 +46,12 @@ TRAJECTORY_COLOR = (0.8, 0.1, 0.45)
 CONTACT_ON = np.array([40, 200, 70], np.uint8)
 CONTACT_OFF = np.array([235, 235, 235], np.uint8)
 CONTACT_RADIUS = 0.06
+# Scene shading: more ambient light than the body gets, so walls and the sides of furniture,
+# which the one light above the camera grazes, keep their (class) colour instead of going dark.
+SCENE_AMBIENT, SCENE_DIFFUSE = 0.45, 0.7
+# The planned path's tube: thin behind the body; wider in the views of the whole shot, where the
+# trajectory line (3 pixels) would otherwise cover it.
+GUIDE_RADIUS = {"follow": 0.015, "orbit": 0.035, "fixed": 0.035}
 MIN_SIZE, MAX_SIZE = 16, 4096
 
 
@@ -165,16 +171,17 @@ class Previewer:
     # -- building (once)
 
     def _add_scene(self) -> None:
+        shade = dict(ambient=SCENE_AMBIENT, diffuse=SCENE_DIFFUSE)
         for m in self.data.meshes:
             poly = pv.PolyData.from_regular_faces(np.asarray(m.points, np.float32), m.faces)
             if m.point_colors is not None:
                 poly.point_data["rgb"] = (np.asarray(m.point_colors) * 255).astype(np.uint8)
-                self._static(self.plotter.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False))
+                self._static(self.plotter.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False, **shade))
             elif m.face_colors is not None:
                 poly.cell_data["rgb"] = (np.asarray(m.face_colors) * 255).astype(np.uint8)
-                self._static(self.plotter.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False))
+                self._static(self.plotter.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False, **shade))
             else:
-                self._static(self.plotter.add_mesh(poly, color=m.color))
+                self._static(self.plotter.add_mesh(poly, color=m.color, **shade))
         for c in self.data.clouds:
             poly = pv.PolyData(np.asarray(c.points, np.float32))
             size = 3.0  # pixels; a preview does not scale splats with distance
@@ -198,7 +205,7 @@ class Previewer:
 
         for pts in self.data.guides:
             line = pv.lines_from_points(np.asarray(pts, np.float64))
-            self._static(self.plotter.add_mesh(line.tube(radius=0.015), color=GUIDE_COLOR))
+            self._static(self.plotter.add_mesh(line.tube(radius=GUIDE_RADIUS[self.camera_mode]), color=GUIDE_COLOR))
 
     def _add_goals(self) -> None:
         goals = self.data.goals

@@ -1,6 +1,12 @@
 """Read a composed stage into plain arrays for the previewer: scene geometry with colours,
 goals, the character start and, when the stage has motion, the posed character per frame.
 
+Scene meshes are coloured by semantic class (``preview.palette``) where the stage labels them
+(``UsdSemantics`` labels of the ``class`` taxonomy, else ``mpcat40``, on ``GeomSubset``s of
+family ``semantics`` or on the mesh or an ancestor): a labelled mesh is split into one mesh
+per class, each with its class colour, so the renderer draws each with one constant colour.
+Unlabelled geometry keeps its ``displayColor``.
+
 Everything here is in internal coordinates (metres, Z up), whatever the stage's own units and
 up axis. The input file is never modified: a motion sample is chosen on the stage's session
 layer, which is in memory only.
@@ -18,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel, Vt
+from pxr import Usd, UsdGeom, UsdSemantics, UsdSkel, Vt
 
 from scenic_usd.errors import InputError
 from scenic_usd.geometry import triangulate
@@ -27,6 +33,8 @@ from scenic_usd.stage.character import CharacterStart, character_prim, read_char
 from scenic_usd.stage.contract import StageFrame, open_stage
 from scenic_usd.stage.goals import read_goals
 from scenic_usd.stage.surface import scene_point_prims
+
+from .palette import class_color, class_group
 
 MOTION_VARIANT_SET = "motionSample"  # = scenic_usd.stage.summary.MOTION_VARIANT_SET
 CONTACT_ATTR = "scenic:motion:footContacts"
@@ -38,6 +46,8 @@ DEFAULT_BODY_COLOR = (0.35, 0.55, 0.85)
 # preview; above this many cloud points, clouds are subsampled with a fixed stride.
 MAX_SCENE_TRIANGLES = 400_000
 MAX_CLOUD_POINTS = 1_000_000
+SEMANTIC_TAXONOMIES = ("class", "mpcat40")  # the labels that name a class, preferred first
+SEMANTIC_FAMILY = "semantics"  # the GeomSubset family that carries labels (schemas/README.md)
 
 
 def sample_name(k: int) -> str:
@@ -52,6 +62,7 @@ class SceneMesh:
     point_colors: np.ndarray | None = None  # (V, 3) float in [0, 1]
     face_colors: np.ndarray | None = None  # (F, 3)
     color: tuple[float, float, float] = DEFAULT_SCENE_COLOR
+    label: str | None = None  # semantic class (then ``color`` is its palette colour); None: unlabelled
 
 
 @dataclass
@@ -173,11 +184,12 @@ def _variant_prim(stage: Usd.Stage) -> Usd.Prim | None:
 
 
 def load_preview(path: str | os.PathLike, sample: int | None = None,
-                 max_triangles: int = MAX_SCENE_TRIANGLES) -> PreviewData:
-    """Everything the previewer draws, read from the stage at ``path``."""
+                 max_triangles: int = MAX_SCENE_TRIANGLES, semantic_colors: bool = True) -> PreviewData:
+    """Everything the previewer draws, read from the stage at ``path``. ``semantic_colors``:
+    colour labelled scene meshes by class (False: the stage's ``displayColor`` everywhere)."""
     stage, selected, names = open_with_sample(path, sample)
     frame = StageFrame.of(stage)
-    meshes, clouds = read_scene(stage, frame)
+    meshes, clouds = read_scene(stage, frame, semantic_colors)
     decimated = _limit_scene(meshes, clouds, max_triangles)
     goals = read_goals(stage)
     start = read_character(stage)
@@ -210,9 +222,11 @@ def read_guides(stage: Usd.Stage, frame: StageFrame) -> list[np.ndarray]:
 # ---------------------------------------------------------------------- scene
 
 
-def read_scene(stage: Usd.Stage, frame: StageFrame) -> tuple[list[SceneMesh], list[SceneCloud]]:
-    """Scene meshes and point clouds in world space with their display colours. Guides, proxies,
-    characters (SkelRoots) and goals are not scene (as in ``stage.surface.scene_geometry``)."""
+def read_scene(stage: Usd.Stage, frame: StageFrame,
+               semantic_colors: bool = True) -> tuple[list[SceneMesh], list[SceneCloud]]:
+    """Scene meshes and point clouds in world space with their colours: by semantic class where
+    labelled (``semantic_colors``), else the display colours. Guides, proxies, characters
+    (SkelRoots) and goals are not scene (as in ``stage.surface.scene_geometry``)."""
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     meshes: list[SceneMesh] = []
     clouds: list[SceneCloud] = []
@@ -237,7 +251,7 @@ def read_scene(stage: Usd.Stage, frame: StageFrame) -> tuple[list[SceneMesh], li
             faces = triangulate(counts, indices).astype(np.int64)
             m = SceneMesh(name, pts, faces)
             _assign_mesh_colors(m, colors, interp, counts, indices)
-            meshes.append(m)
+            meshes += _by_class(m, p, counts) if semantic_colors else [m]
         elif p.IsA(UsdGeom.Points):
             widths = UsdGeom.Points(p).GetWidthsAttr().Get()
             width = float(np.median(np.asarray(widths))) * frame.meters_per_unit if widths else 0.02
@@ -271,16 +285,91 @@ def _assign_mesh_colors(m: SceneMesh, colors, interp, counts, indices) -> None:
     elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(colors) == n_v:
         m.point_colors = colors
     elif interp == UsdGeom.Tokens.uniform and len(colors) == n_faces:
-        # triangulate() emits, for fan position k = 1, 2, ..., the faces with more than k + 1
-        # corners in face order; rebuild the same face order to colour each triangle.
-        order = [np.flatnonzero(counts > k + 1) for k in range(1, int(counts.max()) - 1)]
-        m.face_colors = colors[np.concatenate(order)] if order else None
+        m.face_colors = colors[_triangle_polygons(counts)] if len(m.faces) else None
     elif interp == UsdGeom.Tokens.faceVarying and len(colors) == len(indices):
         pc = np.zeros((n_v, 3), np.float32)
         pc[indices] = colors  # a preview: one colour per vertex, the last corner wins
         m.point_colors = pc
     else:
         m.color = tuple(float(v) for v in colors.mean(0))
+
+
+def _triangle_polygons(counts: np.ndarray) -> np.ndarray:
+    """The polygon of each triangle ``geometry.triangulate`` makes: for fan position k = 1, 2,
+    ..., the polygons with more than k + 1 corners, in polygon order."""
+    counts = np.asarray(counts, np.int64)
+    if len(counts) and counts.min() == 3 and counts.max() == 3:
+        return np.arange(len(counts))
+    order = [np.flatnonzero(counts > k + 1) for k in range(1, int(counts.max(initial=0)) - 1)]
+    return np.concatenate(order) if order else np.zeros(0, np.int64)
+
+
+def _class_label(prim: Usd.Prim) -> str | None:
+    """The semantic class on ``prim`` itself: the first label, of the first taxonomy of
+    ``SEMANTIC_TAXONOMIES`` whose label the palette knows, else of the first one there is."""
+    have = {str(t) for t in UsdSemantics.LabelsAPI.GetDirectTaxonomies(prim)}
+    labels = []
+    for taxonomy in SEMANTIC_TAXONOMIES:
+        if taxonomy in have:
+            values = UsdSemantics.LabelsAPI(prim, taxonomy).GetLabelsAttr().Get()
+            labels += [str(values[0])] if values else []
+    return next((lab for lab in labels if class_group(lab)), labels[0] if labels else None)
+
+
+def _inherited_label(prim: Usd.Prim) -> str | None:
+    """The class on ``prim`` or its nearest labelled ancestor."""
+    while prim and not prim.IsPseudoRoot():
+        label = _class_label(prim)
+        if label is not None:
+            return label
+        prim = prim.GetParent()
+    return None
+
+
+def _by_class(m: SceneMesh, prim: Usd.Prim, counts: np.ndarray) -> list[SceneMesh]:
+    """``m`` as one mesh per semantic class of its faces, each in its class colour (faces of
+    no labelled subset take the mesh's own or inherited label; with none, they keep their
+    display colours). A mesh with no label anywhere comes back as it is."""
+    labels: list[str | None] = [_inherited_label(prim)]  # index 0: faces of no labelled subset
+    poly = np.zeros(len(counts), np.int64)
+    for s in UsdGeom.Subset.GetGeomSubsets(UsdGeom.Imageable(prim), UsdGeom.Tokens.face, SEMANTIC_FAMILY):
+        label = _class_label(s.GetPrim())
+        if label is None:
+            continue
+        if label not in labels:
+            labels.append(label)
+        idx = np.asarray(s.GetIndicesAttr().Get() or [], np.int64)
+        poly[idx[(idx >= 0) & (idx < len(counts))]] = labels.index(label)
+    if labels == [None]:
+        return [m]
+    tri_class = poly[_triangle_polygons(counts)]
+    parts = []
+    for k, label in enumerate(labels):
+        tris = np.flatnonzero(tri_class == k)
+        if len(tris) == 0:
+            continue
+        if len(tris) == len(m.faces) and label is not None:  # one class: no copy
+            m.label, m.color, m.point_colors, m.face_colors = label, class_color(label), None, None
+            return [m]
+        parts.append(_submesh(m, tris, label))
+    return parts
+
+
+def _submesh(m: SceneMesh, tris: np.ndarray, label: str | None) -> SceneMesh:
+    """Triangles ``tris`` of ``m`` with only the points they use; in the colour of ``label``
+    (None: ``m``'s own colours)."""
+    faces = m.faces[tris]
+    used = np.zeros(len(m.points), bool)
+    used[faces] = True
+    remap = np.cumsum(used) - 1
+    sub = SceneMesh(f"{m.name}:{label}" if label else m.name, m.points[used], remap[faces], label=label)
+    if label is not None:
+        sub.color = class_color(label)
+    else:
+        sub.color = m.color
+        sub.point_colors = None if m.point_colors is None else m.point_colors[used]
+        sub.face_colors = None if m.face_colors is None else m.face_colors[tris]
+    return sub
 
 
 def _limit_scene(meshes: list[SceneMesh], clouds: list[SceneCloud], max_triangles: int) -> str:
