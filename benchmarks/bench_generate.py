@@ -1,8 +1,10 @@
 """Generation speed of the SCENIC rollout on this machine's CPU.
 
-Rows: generated frames per second with DDPM over all 100 steps and with DDIM (20 steps),
-both with the final-step physics guidance, one denoiser forward (batch 1), and the peak
-resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
+Rows: generated frames per second with DDPM over all the schedule's steps and with DDIM (20
+steps), both with the final-step physics guidance; the DDPM rate as a ratio of the bound the
+denoiser alone allows (its forwards per 30 new frames, timed in the same run; issue 14 asks
+>= 0.7); the shares of the final-step guidance and of the contact clean-up in the DDPM run;
+one denoiser forward (batch 1); and the peak resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
 folder); without either, an untrained default-size denoiser (speed does not depend on the
 weights). Texts come from a
 stand-in encoder so the sentence encoder's one-off load is not timed.
@@ -50,6 +52,34 @@ def _pipeline():
     return ScenicPipeline(model, bundle, bundle.conditioner(TextEmbeddingCache(encoder))), note
 
 
+class _Timers:
+    """Wall time inside the denoiser, the final-step guidance and the contact clean-up."""
+
+    def __init__(self, pipe):
+        self.pipe, self.seconds, self.calls = pipe, {}, 0
+        self._orig = {"forward": pipe.model.forward, "guide": pipe.guide, "cleanup": pipe.cleanup}
+        pipe.model.forward = self._wrap(self._orig["forward"], "denoiser", count=True)
+        pipe.guide = self._wrap(self._orig["guide"], "guidance")
+        pipe.cleanup = self._wrap(self._orig["cleanup"], "cleanup")
+        self.reset()
+
+    def _wrap(self, fn, key, count=False):
+        def timed(*a, **k):
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            self.seconds[key] += time.perf_counter() - t
+            self.calls += int(count)
+            return out
+        return timed
+
+    def reset(self):
+        self.seconds, self.calls = {"denoiser": 0.0, "guidance": 0.0, "cleanup": 0.0}, 0
+
+    def remove(self):
+        self.pipe.model.forward = self._orig["forward"]
+        del self.pipe.guide, self.pipe.cleanup  # the instance attributes; the methods show again
+
+
 def run() -> list[dict]:
     from scenic_usd.goal import Goal
     from scenic_usd.model.denoiser import count_parameters
@@ -60,12 +90,23 @@ def run() -> list[dict]:
     goals = [Goal((40.0, 0.0, 0.0), 0.0, "a person walks forward")]  # far away: never reached
     pipe(goals, sampler="ddim", steps=5, max_segments=1)  # warm-up
     rows = []
-    for name, kw, segs in (("DDPM 100 steps", {"sampler": "ddpm"}, 3), ("DDIM 20 steps", {"sampler": "ddim", "steps": 20}, 8)):
+    timers = _Timers(pipe)
+    nsteps = pipe.denoising_steps("ddpm")
+    for name, kw, segs in ((f"DDPM {nsteps} steps", {"sampler": "ddpm"}, 3), ("DDIM 20 steps", {"sampler": "ddim", "steps": 20}, 8)):
+        timers.reset()
         t = time.perf_counter()
         r = pipe(goals, max_segments=segs, include_seed=False, **kw)
         dt = time.perf_counter() - t
         rows.append({"name": f"generated frames/s, {name} + guidance", "value": r.num_frames / dt, "unit": "frames/s",
                      "note": f"{segs} segments x 30 frames, {threads} threads, {note}"})
+        if kw["sampler"] == "ddpm":
+            bound = r.num_frames / timers.seconds["denoiser"]
+            rows.append({"name": "DDPM rate / denoiser-only bound", "value": r.num_frames / dt / bound, "unit": "ratio",
+                         "note": f"bound {bound:.1f} frames/s ({timers.calls} forwards in {timers.seconds['denoiser']:.2f} s)"})
+            for part in ("guidance", "cleanup"):
+                rows.append({"name": f"share of generation time: {part}", "value": timers.seconds[part] / dt,
+                             "unit": "fraction", "note": f"{timers.seconds[part] * 1e3 / segs:.0f} ms per segment"})
+    timers.remove()
     m = pipe.model
     x = torch.randn(1, 40, 139)
     scene = torch.randn(1, 40, 145) if m.config.scene_embedding else None

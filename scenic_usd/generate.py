@@ -63,6 +63,8 @@ class GenerateOptions:
         """Refuse option combinations no run can use, before any work starts."""
         if self.sampler not in ("ddpm", "ddim"):
             raise InputError("--sampler", f"expected ddpm or ddim, got {self.sampler!r}")
+        if self.sampler == "ddpm" and self.steps is not None:
+            raise InputError("--steps", "ddpm takes every step of the model's schedule; --steps is for --sampler ddim")
         if self.samples < 1:
             raise InputError("--samples", "must be at least 1")
 

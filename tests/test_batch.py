@@ -76,7 +76,7 @@ def test_csv_and_jsonl_give_the_same_rows(tmp_path):
     ('{"input": "a.usda", "output": "b.usda", "sampels": 2}', "unknown column 'sampels'"),
     ('{"input": "a.usda"}', "no 'output'"),
     ('{"input": "a.usda", "output": "b.usda", "steps": "five"}', "steps: expected a whole number"),
-    ('{"input": "a.usda", "output": "b.usda", "steps": 5}', "steps: ddpm uses all 100 steps"),
+    ('{"input": "a.usda", "output": "b.usda", "steps": 5}', "steps: ddpm takes every step of the model's schedule"),
     ('{"input": "a.usda", "output": "b.usda", "sampler": "euler"}', "sampler: expected ddpm or ddim"),
     ('{"input": "a.usda", "output": "b.txt"}', "output must end in"),
     ('{"input": "a.usda", "output": "a.usda"}', "output is the input"),

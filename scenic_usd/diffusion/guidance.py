@@ -166,13 +166,18 @@ def guide_x0(
         contact = (decode_fn(x0)[2] > cfg.contact_threshold).to(x0)
     fixed = x0[:, :n_fixed].detach()
     free = x0[:, n_fixed:].detach().clone().requires_grad_(True)
+    lo = max(n_fixed - 2, 0)
     opt = torch.optim.Adam([free], lr=cfg.lr)
     with torch.enable_grad():
         for _ in range(cfg.steps):
             opt.zero_grad(set_to_none=True)
             x = torch.cat([fixed, free], 1)
-            loss = guidance_losses(x, decode_fn, height_fn, foot_heights, contact, cfg, first=n_fixed,
-                                   goal_fn=goal_fn)["total"]
+            # decode only from two frames before the free ones (the smoothness term's reach):
+            # the seed frames before them add nothing but cost
+            loss = guidance_losses(x[:, lo:], decode_fn, height_fn, foot_heights, contact[:, lo:], cfg,
+                                   first=n_fixed - lo)["total"]
+            if goal_fn is not None:
+                loss = loss + cfg.goal_weight * goal_fn(x)
             loss.backward()
             opt.step()
     return smooth(torch.cat([fixed, free.detach()], 1))
