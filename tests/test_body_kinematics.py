@@ -98,3 +98,29 @@ def test_global_to_local_inverts_fk():
     local_t = global_to_local(torch.from_numpy(grot))
     assert isinstance(local_t, torch.Tensor)
     np.testing.assert_allclose(local_t.numpy(), rot, atol=1e-12)
+
+
+def _fk_joint_by_joint(root_pos, local_rot, skeleton=SMPL22):
+    """The reference: one joint at a time, parents first (what the level-batched FK replaces)."""
+    off = torch.tensor(skeleton.offsets, dtype=local_rot.dtype)
+    rots, pos = [local_rot[..., 0, :, :]], [root_pos]
+    for j in range(1, skeleton.num_joints):
+        p = skeleton.parents[j]
+        rots.append(rots[p] @ local_rot[..., j, :, :])
+        pos.append(pos[p] + (rots[p] @ off[j, :, None])[..., 0])
+    return torch.stack(pos, -2), torch.stack(rots, -3)
+
+
+def test_level_batched_fk_matches_joint_by_joint_with_gradients():
+    g = torch.Generator().manual_seed(3)
+    aa = torch.randn(2, 5, 22, 3, generator=g, dtype=torch.float64)
+    root = torch.randn(2, 5, 3, generator=g, dtype=torch.float64)
+    rot_a = axis_angle_to_matrix(aa).requires_grad_(True)
+    rot_b = rot_a.detach().clone().requires_grad_(True)
+    pa, ra = forward_kinematics(root, rot_a)
+    pb, rb = _fk_joint_by_joint(root, rot_b)
+    assert torch.allclose(pa, pb, atol=1e-12) and torch.allclose(ra, rb, atol=1e-12)
+    w = torch.randn(pa.shape, generator=g, dtype=torch.float64)
+    (pa * w).sum().backward()
+    (pb * w).sum().backward()
+    assert torch.allclose(rot_a.grad, rot_b.grad, atol=1e-10)

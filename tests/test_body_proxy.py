@@ -144,3 +144,11 @@ def test_pose_points_batched(proxy):
     j = proxy.point_joint[k]
     np.testing.assert_allclose(posed[2, k], grot[2, j] @ proxy.points_local[k] + gpos[2, j], atol=1e-12)
     np.testing.assert_allclose(pose_points(proxy.points_local, proxy.point_joint, grot, gpos), posed)
+    # every point, against the per-point formula the grouped layout replaces
+    ref = np.einsum("bpij,pj->bpi", grot[:, proxy.point_joint], proxy.points_local) + gpos[:, proxy.point_joint]
+    np.testing.assert_allclose(posed, ref, atol=1e-12)
+    # and with the joints in any order (the grid groups them) and a joint with no point
+    idx = np.where(proxy.point_joint == 3, 4, proxy.point_joint)[::-1].copy()
+    pts = proxy.points_local[::-1].copy()
+    ref = np.einsum("bpij,pj->bpi", grot[:, idx], pts) + gpos[:, idx]
+    np.testing.assert_allclose(pose_points(pts, idx, grot, gpos), ref, atol=1e-12)

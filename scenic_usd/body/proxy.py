@@ -157,6 +157,19 @@ def surface_points(geoms: tuple[Geom, ...], spacing: float = 0.02, seed: int = 0
     return np.concatenate(pts), np.concatenate(idx)
 
 
+@functools.lru_cache(maxsize=16)
+def _grouped(joint_key: bytes, num_joints: int) -> tuple[torch.Tensor, int]:
+    """Points grouped by joint: each point's slot in a (J, Pmax) grid (flat index), and Pmax."""
+    joint_idx = np.frombuffer(joint_key, dtype=np.int64)
+    order = np.argsort(joint_idx, kind="stable")
+    counts = np.bincount(joint_idx, minlength=num_joints)
+    pmax = int(counts.max()) if len(counts) else 0
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rank = np.empty(len(joint_idx), np.int64)
+    rank[order] = np.arange(len(joint_idx)) - first[joint_idx[order]]
+    return torch.from_numpy(joint_idx * pmax + rank), pmax
+
+
 @numpy_in_out
 def pose_points(
     points_local: torch.Tensor, joint_idx: torch.Tensor, global_rot: torch.Tensor, global_pos: torch.Tensor
@@ -165,12 +178,22 @@ def pose_points(
 
     points_local: (P, 3); joint_idx: (P,) ints; global_rot: (..., J, 3, 3) and
     global_pos: (..., J, 3) from ``forward_kinematics``. Returns (..., P, 3).
-    Memory is about ... x P x 9 numbers (one rotation gathered per point).
+
+    The points are laid out per joint in a (J, Pmax) grid, posed with one batched product per
+    joint's rotation, and read back with one gather of 3 numbers a point: gathering a rotation
+    per point instead (9 numbers, and an index_put of as many in the backward pass) was a sixth
+    of the final-step guidance's time.
     """
     points_local = torch.as_tensor(points_local, dtype=global_rot.dtype, device=global_rot.device)
-    joint_idx = torch.as_tensor(joint_idx, dtype=torch.long, device=global_rot.device)
-    rot = global_rot[..., joint_idx, :, :]
-    return torch.einsum("...pij,pj->...pi", rot, points_local) + global_pos[..., joint_idx, :]
+    joint_idx = torch.as_tensor(joint_idx, dtype=torch.long)
+    j = global_rot.shape[-3]
+    slot, pmax = _grouped(joint_idx.cpu().numpy().astype(np.int64).tobytes(), j)
+    slot, dev = slot.to(global_rot.device), global_rot.device
+    grid = points_local.new_zeros(j * pmax, 3)
+    grid[slot] = points_local
+    posed = global_rot @ grid.reshape(j, pmax, 3).transpose(-1, -2) + global_pos[..., None]  # (..., J, 3, Pmax)
+    flat = posed.transpose(-1, -2).reshape(posed.shape[:-3] + (j * pmax, 3))
+    return flat.index_select(-2, slot.to(dev))
 
 
 # --------------------------------------------------------------------------- proxy
