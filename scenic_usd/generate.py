@@ -53,7 +53,7 @@ class GenerateOptions:
     sampler: str = "ddpm"  # ddpm (every step of the model's schedule) or ddim
     steps: int | None = None  # DDIM steps (default 20); the model's sampler checks them
     guidance: bool = True  # physics and smoothness guidance at the last step
-    text_guidance: float = 1.0  # classifier-free guidance scale (1 = off)
+    text_guidance: float | None = None  # classifier-free guidance scale (1 = off); None: the model's default
     max_segments: int = 40
     model: str | os.PathLike | None = None  # folder with model.safetensors + config.json
     body_model: str | os.PathLike | None = None  # a user's SMPL model file (.npz or .pkl)
@@ -91,6 +91,7 @@ class GenerateResult:
     sample_layers: list[Path] = field(default_factory=list)
     route: np.ndarray | None = None  # (N, 3) the planned path through every goal, the stage's axes and units
     steps: int = 0  # denoising steps per segment (the model's sampler says how many)
+    text_guidance: float = 1.0  # the classifier-free guidance scale used
 
     def to_dict(self) -> dict:
         return {
@@ -236,7 +237,8 @@ def generate(
                    progress=(lambda ev, k=k: progress(k, ev)) if progress else None)
         samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
                               res.goal_index, list(res.reached)))
-    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps)
+    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps,
+                            text_guidance=pipe.cfg_scale(rollout))
     if route is not None:
         from scenic_usd.stage.contract import StageFrame
 
@@ -268,7 +270,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
             prov = MotionProvenance(
                 model_id=result.model_id, model_hash=result.model_hash, seed=s.seed,
                 steps=result.steps, sampler=options.sampler,
-                text_guidance=options.text_guidance, physics_guidance=options.guidance,
+                text_guidance=result.text_guidance, physics_guidance=options.guidance,
                 tool_version=scenic_usd.__version__)
             motion = SkelMotion(s.root_pos, s.local_rot, s.contacts, text_ranges(s.texts))
             layer = write_motion_layer(staging / f"{sample_name(i)}.usdc", motion, body, prov,

@@ -62,14 +62,16 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
 @click.option("--sampler", type=click.Choice(["ddpm", "ddim"]), default="ddpm", show_default=True)
 @click.option("--steps", type=int, default=None, help="Denoising steps with --sampler ddim (default 20).")
 @click.option("--guidance/--no-guidance", default=True, show_default=True, help="Physics and smoothness guidance.")
+@click.option("--text-guidance", type=float, default=None,
+              help="Classifier-free guidance scale of the model methods (1: off); default: each model's own.")
 @click.option("--tolerance", type=float, default=0.15, show_default=True, help="Goal radius (m) of test windows.")
 @click.option("--recogniser", default=None, help="Recogniser folder; default: the shipped one.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True, help="Processes scoring runs in parallel.")
 @click.option("--json", "json_out", default=None, help="Write every number (per repeat and summary) to this file.")
 @click.option("--markdown", "md_out", default=None, help="Write the tables as Markdown to this file.")
-def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps, guidance, tolerance, recogniser,
-             seed, workers, json_out, md_out):
+def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps, guidance, text_guidance, tolerance,
+             recogniser, seed, workers, json_out, md_out):
     """Measure methods side by side with the paper's metrics; prints one table per test set.
 
     \b
@@ -115,6 +117,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     stage_cases = [_stage_case(s) for s in stages]
 
     rollout = RolloutConfig(sampler=sampler, steps=steps, guidance=GuidanceConfig(enabled=guidance))
+    if text_guidance is not None:
+        rollout.cfg_scale = text_guidance
     built = []
     for name, kind, path in spec:
         if kind == "gt":
@@ -148,7 +152,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     tables = []
     if results:
         title = (f"Test split: {len(cases)} windows of {root}, {repeats} repeats, {sampler}"
-                 f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
+                 f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}"
+                 f"{'' if text_guidance is None else f', text guidance {text_guidance:g}'}; "
                  f"recogniser test accuracy {rec_metrics.get('test_accuracy', float('nan')):.3f}")
         tables.append(P.format_table(results, title=title))
     if stage_results:
@@ -164,7 +169,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
         from scenic_usd.io.atomic import write_text_atomic
 
         doc = {"data": str(root), "windows": [int(i) for i in picked], "repeats": repeats, "sampler": sampler,
-               "steps": steps, "guidance": guidance, "seed": seed, "recogniser": rec_metrics,
+               "steps": steps, "guidance": guidance, "text_guidance": text_guidance, "seed": seed, "recogniser": rec_metrics,
                "methods": [{"name": n, "kind": k, "model": p} for n, k, p in spec],
                "test": [_result_json(r) for r in results], "stages": [_result_json(r) for r in stage_results],
                "stage_files": list(stages)}

@@ -19,7 +19,8 @@ from scenic_usd.generate import GenerateOptions, generate
 @click.option("--sampler", type=click.Choice(["ddpm", "ddim"]), default="ddpm", show_default=True)
 @click.option("--guidance/--no-guidance", default=True, show_default=True,
               help="Physics (contact, penetration) and smoothness guidance at the last step.")
-@click.option("--text-guidance", type=float, default=1.0, show_default=True, help="Classifier-free guidance scale on text.")
+@click.option("--text-guidance", type=float, default=None,
+              help="Classifier-free guidance scale on text (1: off); default: the model's own (its card says which).")
 @click.option("--max-segments", type=int, default=40, show_default=True, help="Stop after this many 1-second segments.")
 @click.option("--model", default=None, help="Model folder (model.safetensors + config.json); default: the shipped model.")
 @click.option("--body-model", default=None, help="Your SMPL model file (.npz or .pkl) for a real skinned mesh.")

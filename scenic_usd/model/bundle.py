@@ -56,6 +56,7 @@ class ModelBundle:
     schedule: dict = field(default_factory=lambda: {"num_steps": 100, "kind": "cosine"})
     info: dict = field(default_factory=dict)
     stand_seed: tuple[np.ndarray, np.ndarray] | None = None  # (k, 3) root, (k, 22, 6) in the seed frame
+    cfg_scale: float = 1.0  # the classifier-free text guidance generation uses unless told otherwise
 
     def make_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(**self.schedule)
@@ -98,6 +99,7 @@ class ModelBundle:
             "known_texts": list(self.known_texts),
             "fps": int(self.fps),
             "reach_m": float(self.reach_m),
+            "cfg_scale": float(self.cfg_scale),
             "info": self.info,
         }
 
@@ -117,6 +119,7 @@ class ModelBundle:
             known_text_reach=None if reach is None else reach.numpy(),
             fps=int(cfg.get("fps", 30)),
             reach_m=float(cfg.get("reach_m", DEFAULT_REACH_M)),
+            cfg_scale=float(cfg.get("cfg_scale", 1.0)),
             schedule=dict(cfg.get("schedule", {"num_steps": 100, "kind": "cosine"})),
             info=dict(cfg.get("info", {})),
             stand_seed=None if seed[0] is None else (seed[0].numpy(), seed[1].numpy()),

@@ -104,7 +104,7 @@ class RolloutConfig:
     max_segments: int = 40
     reach_m: float | None = None  # sub-goal spacing; None: from the bundle, per text
     heading_tolerance_deg: float = 45.0
-    cfg_scale: float = 1.0
+    cfg_scale: float | None = None  # classifier-free text guidance; None: the model's own default (1: off)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     foot_cleanup: bool = True  # contact hysteresis + foot pinning on the finished motion
     blend_frames: int = BLEND_FRAMES
@@ -296,6 +296,11 @@ class ScenicPipeline:
     def denoising_steps(self, sampler: str = "ddpm", steps: int | None = None) -> int:
         return len(self.make_sampler(sampler, steps).timesteps)
 
+    def cfg_scale(self, cfg: RolloutConfig | None = None) -> float:
+        """The text guidance scale a rollout uses: its own, else the model's default."""
+        s = None if cfg is None else cfg.cfg_scale
+        return float(self.bundle.cfg_scale if s is None else s)
+
     # ------------------------------------------------------------------ helpers
     def standing_seed(self, start, heading_deg: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(root (k, 3), rot6d (k, 22, 6), contacts (k, 4)): the model's standing seed (or, for a
@@ -400,7 +405,8 @@ class ScenicPipeline:
                 on_step: Callable[[int], None] | None = None) -> torch.Tensor:
         """x0 (1, N, D) of the segment: the reverse process, then the final-step guidance."""
         dev, k = self.device, self.cfg.n_seed
-        cfg_on = cfg.cfg_scale != 1.0
+        scale = self.cfg_scale(cfg)
+        cfg_on = scale != 1.0
         drop = torch.tensor([False, True], device=dev) if cfg_on else None
         seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
 
@@ -412,7 +418,7 @@ class ScenicPipeline:
                 rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
                 x0c, x0u = self.model(rep(x_t), tt.expand(2), rep(seg.seed_x), rep(seg.text), rep(scene),
                                       rep(seg.goal_vec), text_drop=drop, alpha_bar=ab.expand(2)).chunk(2)
-                x0 = torch.cat([seg.seed_x, (x0u + cfg.cfg_scale * (x0c - x0u))[:, k:]], 1)
+                x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
             else:
                 x0 = self.model(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
             rp, hd = root_path(x0, self.normalizer)

@@ -86,6 +86,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     fk_weight: float = 4.0
     text_dropout: float = 0.1
+    cfg_scale: float = 1.0  # the exported model's default text guidance (chosen by measurement; set on export)
     blend_frames: int = 10
     scene_noise_m: float = 0.1  # root path noise at the noisiest step (metres)
     scene_noise_rad: float = 0.15  # heading noise at the noisiest step
@@ -398,6 +399,7 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
             known_texts=tuple(train_data.texts), known_text_emb=text_train.numpy(), known_text_reach=text_reach,
             fps=int(train_data.meta.get("fps", 30)), reach_m=reach, schedule=schedule.to_dict(),
         )
+    bundle.cfg_scale = float(tcfg.cfg_scale)
     if bundle.stand_seed is None:  # also for runs begun before the standing seed existed
         bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)
     normalizer = normalizer.to(device)
