@@ -19,7 +19,6 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import types
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from pxr import Usd
 import scenic_usd
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
+from scenic_usd.io.atomic import staging_dir
 from scenic_usd.io.hashing import file_sha256
 from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage.character import CharacterStart, read_character
@@ -256,7 +256,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
     root_layer = (output or stage_path).resolve()
     samples_dir = samples_folder(root_layer)
     samples_dir.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".staging.", dir=samples_dir))
+    staging = staging_dir(samples_dir)
     mesh_override = None
     if options.body_model:
         from scenic_usd.body.smpl_model import load_smpl_mesh

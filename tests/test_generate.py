@@ -6,7 +6,9 @@ tests/test_shipped_model.py.
 """
 
 import json
+import os
 import shutil
+import stat
 
 import numpy as np
 import pytest
@@ -217,3 +219,17 @@ def test_every_sample_generates_valid_layers(tiny_model, tmp_path, name):
     assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []
     for layer in result.sample_layers:
         assert [str(f) for f in validate_stage(Usd.Stage.Open(str(layer))) if f.severity == ERROR] == []
+
+
+def test_written_motion_follows_the_umask(tiny_model, stairs, tmp_path):
+    # issue 16: a 0700 run folder hides the payloads from a render farm or another artist
+    old = os.umask(0o022)
+    try:
+        result = generate(stairs, GenerateOptions(model=tiny_model, max_segments=1, sampler="ddim", steps=2),
+                          output=tmp_path / "shot.usda", text_encoder=FakeEncoder())
+    finally:
+        os.umask(old)
+    run_dir = result.sample_layers[0].parent
+    assert stat.S_IMODE(run_dir.stat().st_mode) == 0o755
+    assert stat.S_IMODE(result.sample_layers[0].stat().st_mode) == 0o644
+    assert stat.S_IMODE(result.written.stat().st_mode) == 0o644

@@ -27,13 +27,26 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp_path
         # mkstemp creates 0600 (and some writers recreate the file): give it the permissions a
         # plain open() would have had.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp_path, 0o666 & ~umask)
+        os.chmod(tmp_path, 0o666 & ~_umask())
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+def staging_dir(parent: str | os.PathLike, prefix: str = ".staging.") -> Path:
+    """A new empty folder in ``parent`` to fill and then rename into place, with the permissions
+    ``mkdir`` would give it (``tempfile.mkdtemp`` makes it 0700: renamed into a shot, a render
+    farm or another artist could not open what is inside)."""
+    path = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(path, 0o777 & ~_umask())
+    return path
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
