@@ -1,7 +1,9 @@
 """scenic-usd: SCENIC human motion diffusion for OpenUSD pipelines.
 
 Importing the package registers the codeless USD schemas before anything else can touch
-USD's schema registry (a plugin registered after the registry is built is silently ignored).
+USD's schema registry (a plugin registered after the registry is built is silently ignored;
+in a host that built it first, ``scenic_usd.stage.apischemas`` writes and reads the schemas
+without the registry).
 """
 
 __version__ = "0.1.0"

@@ -3,7 +3,9 @@
 ``register()`` must run before anything asks the schema registry about a type: USD builds the
 registry once, and a plugin registered afterwards is silently ignored. ``import scenic_usd``
 calls it first thing. Host applications that never import scenic_usd (usdview, Omniverse,
-Houdini) find the schemas through ``PXR_PLUGINPATH_NAME=<this folder>`` instead.
+Houdini) find the schemas through ``PXR_PLUGINPATH_NAME=<this folder>`` instead. In a host
+that built the registry before importing scenic_usd, ``register()`` comes too late; writers and
+readers do not depend on it (``scenic_usd.stage.apischemas``).
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from scenic_usd.errors import InputError
+from scenic_usd.stage.apischemas import apply_api, has_api, set_attr
 from scenic_usd.stage.contract import CHARACTER, StageFrame
 
 API = "ScenicCharacterAPI"
@@ -50,22 +51,22 @@ class CharacterStart:
 def define_character(stage: Usd.Stage, start: CharacterStart, path: Sdf.Path = CHARACTER) -> Usd.Prim:
     frame = StageFrame.of(stage)
     prim = UsdGeom.Xform.Define(stage, path).GetPrim()
-    prim.ApplyAPI(API)
+    apply_api(prim, API)
     p = frame.from_internal(start.position)
-    prim.GetAttribute(A_START).Set(Gf.Vec3f(*p.tolist()))
-    prim.GetAttribute(A_HEADING).Set(float(start.heading_deg))
-    prim.GetAttribute(A_BODY).Set(start.body_model)
-    prim.GetAttribute(A_BODY_FILE).Set(Sdf.AssetPath(start.body_model_file))
-    prim.GetAttribute(A_SEED).Set(int(start.seed))
+    set_attr(prim, A_START, Gf.Vec3f(*p.tolist()))
+    set_attr(prim, A_HEADING, float(start.heading_deg))
+    set_attr(prim, A_BODY, start.body_model)
+    set_attr(prim, A_BODY_FILE, Sdf.AssetPath(start.body_model_file))
+    set_attr(prim, A_SEED, int(start.seed))
     return prim
 
 
 def character_prim(stage: Usd.Stage) -> Usd.Prim | None:
     prim = stage.GetPrimAtPath(CHARACTER)
-    if prim and prim.HasAPI(API):
+    if has_api(prim, API):
         return prim
     for p in stage.Traverse():
-        if p.HasAPI(API):
+        if has_api(p, API):
             return p
     return None
 

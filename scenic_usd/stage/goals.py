@@ -13,6 +13,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 
 from scenic_usd.errors import InputError
 from scenic_usd.goal import DEFAULT_MAX_STEP_M, Goal
+from scenic_usd.stage.apischemas import apply_api, has_api, schema_rel, set_attr
 from scenic_usd.stage.contract import GOALS, StageFrame
 
 API = "ScenicGoalAPI"
@@ -28,7 +29,7 @@ MARKER = "Marker"  # display-only child: an arrow along the heading, purpose gui
 
 def goal_prims(stage: Usd.Stage) -> list[Usd.Prim]:
     """Prims with ScenicGoalAPI anywhere on the stage, in visiting order (then by path)."""
-    prims = [p for p in stage.Traverse() if p.HasAPI(API)]
+    prims = [p for p in stage.Traverse() if has_api(p, API)]
 
     def key(p):
         order = p.GetAttribute(A_ORDER).Get()
@@ -80,12 +81,6 @@ def _max_step(prim: Usd.Prim) -> float:
     return DEFAULT_MAX_STEP_M if value is None else float(value)
 
 
-def _goal_attr(prim: Usd.Prim, name: str) -> Usd.Attribute:
-    """The attribute, created when the stage was written before the schema had it."""
-    attr = prim.GetAttribute(name)
-    return attr if attr and attr.IsDefined() else prim.CreateAttribute(name, Sdf.ValueTypeNames.Float)
-
-
 def read_goals(stage: Usd.Stage) -> list[Goal]:
     frame = StageFrame.of(stage)
     return [read_goal(p, frame) for p in goal_prims(stage)]
@@ -109,10 +104,10 @@ def add_goal(stage: Usd.Stage, goal: Goal, order: int | None = None) -> Usd.Prim
     for p in existing:
         o = p.GetAttribute(A_ORDER).Get()
         if o >= order:
-            p.GetAttribute(A_ORDER).Set(int(o) + 1)
+            set_attr(p, A_ORDER, int(o) + 1)
     prim = UsdGeom.Xform.Define(stage, path).GetPrim()
-    prim.ApplyAPI(API)
-    prim.GetAttribute(A_ORDER).Set(int(order))
+    apply_api(prim, API)
+    set_attr(prim, A_ORDER, int(order))
     _author_goal(prim, goal, frame)
     return prim
 
@@ -120,7 +115,7 @@ def add_goal(stage: Usd.Stage, goal: Goal, order: int | None = None) -> Usd.Prim
 def move_goal(stage: Usd.Stage, prim_path: str, goal: Goal) -> Usd.Prim:
     """Replace position, heading, text, action, tolerance and target of an existing goal."""
     prim = stage.GetPrimAtPath(prim_path)
-    if not prim or not prim.HasAPI(API):
+    if not has_api(prim, API):
         raise InputError(prim_path, "no goal prim at this path")
     if goal.target and not stage.GetPrimAtPath(goal.target):
         raise InputError(goal.target, "goal target prim does not exist")
@@ -130,7 +125,7 @@ def move_goal(stage: Usd.Stage, prim_path: str, goal: Goal) -> Usd.Prim:
 
 def remove_goal(stage: Usd.Stage, prim_path: str) -> None:
     prim = stage.GetPrimAtPath(prim_path)
-    if not prim or not prim.HasAPI(API):
+    if not has_api(prim, API):
         raise InputError(prim_path, "no goal prim at this path")
     stage.RemovePrim(prim.GetPath())
     _renumber(stage)
@@ -145,7 +140,7 @@ def clear_goals(stage: Usd.Stage) -> int:
 
 def _renumber(stage: Usd.Stage) -> None:
     for i, p in enumerate(goal_prims(stage)):
-        p.GetAttribute(A_ORDER).Set(i)
+        set_attr(p, A_ORDER, i)
 
 
 def _free_goal_path(stage: Usd.Stage) -> Sdf.Path:
@@ -161,16 +156,12 @@ def _author_goal(prim: Usd.Prim, goal: Goal, frame: StageFrame) -> None:
     position = frame.from_internal(goal.position)
     xf.ClearXformOpOrder()
     xf.AddTranslateOp().Set(Gf.Vec3d(*position.tolist()))
-    prim.GetAttribute(A_HEADING).Set(goal.heading_deg)
-    prim.GetAttribute(A_TOLERANCE).Set(goal.tolerance_m)
-    _goal_attr(prim, A_MAX_STEP).Set(goal.max_step_m)
-    prim.GetAttribute(A_TEXT).Set(goal.text)
-    prim.GetAttribute(A_ACTION).Set(goal.action)
-    rel = prim.GetRelationship(R_TARGET)
-    if goal.target:
-        rel.SetTargets([Sdf.Path(goal.target)])
-    else:
-        rel.SetTargets([])
+    set_attr(prim, A_HEADING, goal.heading_deg)
+    set_attr(prim, A_TOLERANCE, goal.tolerance_m)
+    set_attr(prim, A_MAX_STEP, goal.max_step_m)
+    set_attr(prim, A_TEXT, goal.text)
+    set_attr(prim, A_ACTION, goal.action)
+    schema_rel(prim, R_TARGET).SetTargets([Sdf.Path(goal.target)] if goal.target else [])
     _author_marker(prim, goal, frame)
 
 

@@ -4,9 +4,10 @@
 from __future__ import annotations
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdSemantics, Vt
+from pxr import Gf, Usd, UsdSemantics, Vt
 
 from scenic_usd.errors import InputError
+from scenic_usd.stage.apischemas import apply_api, has_api, set_attr
 
 API = "ScenicSceneAPI"
 TEXT_API = "ScenicTextAnnotationAPI"
@@ -27,18 +28,18 @@ A_SUBJECTS = "scenic:text:subjects"
 def scene_prim(stage: Usd.Stage) -> Usd.Prim | None:
     """The prim with ScenicSceneAPI (normally /World/Scene), or None."""
     for p in stage.Traverse():
-        if p.HasAPI(API):
+        if has_api(p, API):
             return p
     return None
 
 
 def author_scene_info(prim: Usd.Prim, dataset: str, fmt: str, source: str, content_hash: str, version: str) -> None:
-    prim.ApplyAPI(API)
-    prim.GetAttribute(A_DATASET).Set(dataset)
-    prim.GetAttribute(A_FORMAT).Set(fmt)
-    prim.GetAttribute(A_FILE).Set(str(source))
-    prim.GetAttribute(A_HASH).Set(content_hash)
-    prim.GetAttribute(A_VERSION).Set(version)
+    apply_api(prim, API)
+    set_attr(prim, A_DATASET, dataset)
+    set_attr(prim, A_FORMAT, fmt)
+    set_attr(prim, A_FILE, str(source))
+    set_attr(prim, A_HASH, content_hash)
+    set_attr(prim, A_VERSION, version)
     author_surface_arrays(prim, None)
 
 
@@ -51,10 +52,10 @@ def author_surface_arrays(prim: Usd.Prim, arrays: dict | None) -> None:
         heights = np.ascontiguousarray(arrays["heights"], dtype=np.float32)
     if heights.ndim != 3:
         raise ValueError("surface heights must be (rows, columns, layers)")
-    prim.GetAttribute(A_ORIGIN).Set(Gf.Vec2f(float(origin[0]), float(origin[1])))
-    prim.GetAttribute(A_CELL).Set(cell)
-    prim.GetAttribute(A_SHAPE).Set(Gf.Vec3i(*[int(s) for s in heights.shape]))
-    prim.GetAttribute(A_HEIGHTS).Set(Vt.FloatArray.FromNumpy(heights.reshape(-1)))
+    set_attr(prim, A_ORIGIN, Gf.Vec2f(float(origin[0]), float(origin[1])))
+    set_attr(prim, A_CELL, cell)
+    set_attr(prim, A_SHAPE, Gf.Vec3i(*[int(s) for s in heights.shape]))
+    set_attr(prim, A_HEIGHTS, Vt.FloatArray.FromNumpy(heights.reshape(-1)))
 
 
 def read_surface_arrays(prim: Usd.Prim) -> dict | None:
@@ -78,14 +79,14 @@ def read_surface_arrays(prim: Usd.Prim) -> dict | None:
 def author_texts(prim: Usd.Prim, texts: list[str], ranges: list[tuple[int, int]], subjects: list[str]) -> None:
     if not (len(texts) == len(ranges) == len(subjects)):
         raise ValueError("texts, ranges and subjects must have the same length")
-    prim.ApplyAPI(TEXT_API)
-    prim.GetAttribute(A_TEXTS).Set(Vt.StringArray(list(texts)))
-    prim.GetAttribute(A_RANGES).Set(Vt.Vec2iArray([Gf.Vec2i(int(a), int(b)) for a, b in ranges]))
-    prim.GetAttribute(A_SUBJECTS).Set(Vt.StringArray(list(subjects)))
+    apply_api(prim, TEXT_API)
+    set_attr(prim, A_TEXTS, Vt.StringArray(list(texts)))
+    set_attr(prim, A_RANGES, Vt.Vec2iArray([Gf.Vec2i(int(a), int(b)) for a, b in ranges]))
+    set_attr(prim, A_SUBJECTS, Vt.StringArray(list(subjects)))
 
 
 def read_texts(prim: Usd.Prim) -> list[dict]:
-    if not prim.HasAPI(TEXT_API):
+    if not has_api(prim, TEXT_API):
         return []
     texts = list(prim.GetAttribute(A_TEXTS).Get() or [])
     ranges = list(prim.GetAttribute(A_RANGES).Get() or [])

@@ -26,6 +26,8 @@ from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import BodyProxy
 from scenic_usd.body.rotations import matrix_to_quaternion
 from scenic_usd.body.skeleton import SMPL22, Skeleton
+from scenic_usd.stage import scene as stage_scene
+from scenic_usd.stage.apischemas import apply_api, schema_attr, set_attr
 from scenic_usd.stage.contract import FPS, author_root_metadata, export_layer
 
 CHARACTER_ROOT = Sdf.Path("/Character")
@@ -35,7 +37,7 @@ ANIMATION = SKEL_ROOT.AppendChild("Animation")
 BODY = SKEL_ROOT.AppendChild("Body")
 
 MOTION_API = "ScenicMotionAPI"
-TEXT_API = "ScenicTextAnnotationAPI"
+TEXT_API = stage_scene.TEXT_API
 
 
 @dataclass
@@ -172,19 +174,17 @@ def author_skel_motion(
 
     # Provenance and texts on the SkelRoot.
     prim = skel_root.GetPrim()
-    prim.ApplyAPI(MOTION_API)
-    prim.GetAttribute("scenic:motion:modelId").Set(prov.model_id)
-    prim.GetAttribute("scenic:motion:modelHash").Set(prov.model_hash)
-    prim.GetAttribute("scenic:motion:seed").Set(int(prov.seed))
-    prim.GetAttribute("scenic:motion:steps").Set(int(prov.steps))
-    prim.GetAttribute("scenic:motion:sampler").Set(prov.sampler)
-    prim.GetAttribute("scenic:motion:textGuidance").Set(float(prov.text_guidance))
-    prim.GetAttribute("scenic:motion:physicsGuidance").Set(bool(prov.physics_guidance))
-    prim.GetAttribute("scenic:motion:toolVersion").Set(prov.tool_version)
-    prim.ApplyAPI(TEXT_API)
-    prim.GetAttribute("scenic:text:texts").Set(Vt.StringArray([t for t, _, _ in motion.texts]))
-    prim.GetAttribute("scenic:text:frameRanges").Set(Vt.Vec2iArray([Gf.Vec2i(int(a), int(b)) for _, a, b in motion.texts]))
-    prim.GetAttribute("scenic:text:subjects").Set(Vt.StringArray([""] * len(motion.texts)))
+    apply_api(prim, MOTION_API)
+    set_attr(prim, "scenic:motion:modelId", prov.model_id)
+    set_attr(prim, "scenic:motion:modelHash", prov.model_hash)
+    set_attr(prim, "scenic:motion:seed", int(prov.seed))
+    set_attr(prim, "scenic:motion:steps", int(prov.steps))
+    set_attr(prim, "scenic:motion:sampler", prov.sampler)
+    set_attr(prim, "scenic:motion:textGuidance", float(prov.text_guidance))
+    set_attr(prim, "scenic:motion:physicsGuidance", bool(prov.physics_guidance))
+    set_attr(prim, "scenic:motion:toolVersion", prov.tool_version)
+    stage_scene.author_texts(prim, [t for t, _, _ in motion.texts], [(a, b) for _, a, b in motion.texts],
+                             [""] * len(motion.texts))
 
     # Per-frame values, computed up front in numpy.
     glob_pos, glob_rot = forward_kinematics(motion.root_pos, motion.local_rot, skeleton)
@@ -206,7 +206,7 @@ def author_skel_motion(
     t_attr = anim.CreateTranslationsAttr()
     r_attr = anim.CreateRotationsAttr()
     s_attr = anim.CreateScalesAttr()
-    c_attr = prim.CreateAttribute("scenic:motion:footContacts", Sdf.ValueTypeNames.FloatArray)
+    c_attr = schema_attr(prim, "scenic:motion:footContacts")
     layer = stage.GetEditTarget().GetLayer()
     paths_t = stage.GetEditTarget().MapToSpecPath(t_attr.GetPath())
     paths_r = stage.GetEditTarget().MapToSpecPath(r_attr.GetPath())

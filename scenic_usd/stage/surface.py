@@ -13,7 +13,10 @@ from pxr import Usd, UsdGeom, UsdSkel
 from scenic_usd.errors import InputError
 from scenic_usd.geometry import triangulate
 from scenic_usd.scene.surface import SurfaceField
+from scenic_usd.stage import character as stage_character
+from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage import scene as stage_scene
+from scenic_usd.stage.apischemas import has_api
 from scenic_usd.stage.contract import StageFrame
 
 DEFAULT_CELL_M = 0.05
@@ -33,7 +36,7 @@ def scene_point_prims(stage: Usd.Stage):
     character or a goal (the previewer draws the same set)."""
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
     for p in it:
-        if p.IsA(UsdSkel.Root) or p.HasAPI("ScenicCharacterAPI") or p.HasAPI("ScenicGoalAPI"):
+        if p.IsA(UsdSkel.Root) or has_api(p, stage_character.API) or has_api(p, stage_goals.API):
             it.PruneChildren()
             continue
         if not p.IsA(UsdGeom.PointBased):
