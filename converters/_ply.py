@@ -18,8 +18,10 @@ How it reads (``binary_little_endian`` / ``binary_big_endian``):
   chunk by chunk;
 * when the lengths vary (mixed polygons) the reader switches, at the first differing record, to
   a variable-length parser: the record offsets are found by a mostly vectorised scan
-  (:func:`_record_offsets_blocked`; a plain Python scan for small elements) and numpy gathers
-  counts, indices and the other properties at those offsets (~0.2 s per million mixed faces).
+  (:func:`_record_offsets_blocked`; a plain Python scan for small elements or list lengths wider
+  than a uchar) and numpy gathers counts, indices and the other properties at those offsets
+  (~0.2 s per million mixed faces). Elements with several lists (faces with ``vertex_indices``
+  and ``texcoord``) take the same two paths; the scan steps over each list in turn.
 
 Measured on a 1M-triangle, 500k-vertex binary PLY (best of several runs, 2 shared, busy CPU
 cores; absolute times swing 2x with the load): ~10-40 ms and ~25 MiB peak (tracemalloc; the
@@ -27,7 +29,14 @@ output arrays are 21 MiB) against ~15-65 ms / 58 MiB for ``trimesh.load(process=
 ~450-850 ms / 131 MiB for ``trimesh.load`` and 2.6-4.6 s for ``plyfile.PlyData.read``. A
 million mixed triangles/quads take ~0.15-0.4 s and ~50 MiB; trimesh cannot read such files.
 
-ASCII files, and binary elements with several variable-length lists, go through ``plyfile``.
+ASCII (``format ascii``): one record a line (blank lines skipped, CRLF accepted). The body's tokens
+are parsed into one float64 array in C (``np.fromstring``; exact for every PLY integer type),
+each record's first token is known from its line, and each property of an element is gathered
+for all records at once, lists included; integer properties must hold integers in range, and
+a line with too few or too many values is an error naming its record and line. ~4x faster than
+``plyfile`` (56 MB, 200k mixed faces with texcoords: ~4 s against ~18 s on the busy 2 cores).
+
+``plyfile`` (GPL-3.0) is not used: it is only the tests' oracle (the ``test`` extra).
 """
 
 from __future__ import annotations
@@ -303,10 +312,6 @@ class _ElementData:
     lists: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
-class _NeedPlyfile(Exception):
-    """The fast reader cannot handle this element layout; re-read the file with plyfile."""
-
-
 def _truncated(where: str, el: PlyElementHeader, done: int) -> InputError:
     return InputError(where, f"truncated: element '{el.name}' declares {el.count} records but the file ends after {done}")
 
@@ -399,7 +404,6 @@ def _read_scalar_element(stream: _Stream, el: PlyElementHeader, req: _Request | 
 def _read_list_element(stream: _Stream, el: PlyElementHeader, req: _Request | None, bo: str, where: str) -> _ElementData | None:
     req = req or _Request()
     outs = _Outputs(el, req)
-    list_props = [p for p in el.properties if p.is_list]
     if el.count == 0:
         return _ElementData(0, outs.groups, outs.columns,
                             {name: (np.zeros(0, np.int32), np.zeros(0, dt)) for name, dt in req.lists.items()})
@@ -431,11 +435,9 @@ def _read_list_element(stream: _Stream, el: PlyElementHeader, req: _Request | No
             raise _truncated(where, el, 0)
     stream.unread(bytes(first))
     if any(k == 0 for k in lengths.values()):
-        if len(list_props) != 1:
-            raise _NeedPlyfile()
         var_counts, var_flat = _read_variable_tail(stream, el, req, outs, 0, bo, where)
         return _ElementData(el.count, outs.groups, outs.columns,
-                            {name: (var_counts, var_flat[name]) for name in req.lists})
+                            {name: (var_counts[name], var_flat[name]) for name in req.lists})
 
     fields = []
     for i, p in enumerate(el.properties):
@@ -503,8 +505,6 @@ def _read_list_element(stream: _Stream, el: PlyElementHeader, req: _Request | No
         return _ElementData(el.count, outs.groups, outs.columns, lists)
 
     # Mixed list lengths from record `switch_at` on.
-    if len(list_props) != 1:
-        raise _NeedPlyfile()
     heads = {name: arr[:switch_at].reshape(-1) for name, arr in fixed_lists.items()}
     del fixed_lists
     var_counts, flats = _read_variable_tail(stream, el, req, outs, switch_at, bo, where, heads)
@@ -513,7 +513,7 @@ def _read_list_element(stream: _Stream, el: PlyElementHeader, req: _Request | No
     for name in req.lists:
         counts = np.empty(el.count, np.int32)
         counts[:switch_at] = lengths[name]
-        counts[switch_at:] = var_counts
+        counts[switch_at:] = var_counts[name]
         lists[name] = (counts, flats[name])
     return _ElementData(el.count, outs.groups, outs.columns, lists)
 
@@ -528,21 +528,60 @@ def _gather(buf: bytes, pos: np.ndarray, dtype: np.dtype) -> np.ndarray:
     return view[pos].astype(dtype.newbyteorder("="), copy=False)
 
 
-def _record_offsets_u1(b: bytes, nrec: int, pre: int, base: int, isz: int) -> tuple[np.ndarray, int]:
-    """Start offsets of ``nrec`` records whose single list has a uchar length at byte ``pre``.
+# A record layout for the offset scans: ``segs`` lists, per list property in record order, the
+# bytes of scalars before its length (``gap``) and its item size; ``tail`` is the bytes of the
+# scalars after the last list. A record is ``gap0, len0, items0, gap1, len1, items1, ..., tail``.
+
+
+def _layout(el: PlyElementHeader) -> tuple[tuple[tuple[int, int, PlyProperty], ...], int]:
+    segs, gap = [], 0
+    for p in el.properties:
+        if p.is_list:
+            segs.append((gap, p.dtype.itemsize, p))
+            gap = 0
+        else:
+            gap += p.dtype.itemsize
+    return tuple(segs), gap
+
+
+def _scalar_step(b: bytes, segs: tuple[tuple[int, int], ...], tail: int) -> Callable[[int], int]:
+    """``o -> start of the next record`` for uchar list lengths (IndexError past the data)."""
+    if len(segs) == 1:
+        (pre, isz), = segs
+        base = pre + 1 + tail
+        return lambda o: o + base + isz * b[o + pre]
+
+    def step(o: int) -> int:
+        for gap, isz in segs:
+            o += gap
+            o += 1 + isz * b[o]
+        return o + tail
+    return step
+
+
+def _record_offsets_u1(b: bytes, nrec: int, segs: tuple[tuple[int, int], ...], tail: int) -> tuple[np.ndarray, int]:
+    """Start offsets of ``nrec`` records whose lists all have uchar lengths (``segs``, ``tail``: above).
 
     Returns the offsets and the end of the last record; ``EOFError(i)`` when record ``i``
     runs past the data. Uses :func:`_record_offsets_blocked` for large elements.
     """
     if nrec >= _BLOCKED_MIN_RECORDS:
-        return _record_offsets_blocked(b, nrec, pre, base, isz)
+        return _record_offsets_blocked(b, nrec, segs, tail)
     offs = array("q", bytes(8 * nrec))
     o = 0
     i = 0
     try:
-        for i in range(nrec):
-            offs[i] = o
-            o += base + isz * b[o + pre]
+        if len(segs) == 1:  # inline: the common single-list face element
+            (pre, isz), = segs
+            base = pre + 1 + tail
+            for i in range(nrec):
+                offs[i] = o
+                o += base + isz * b[o + pre]
+        else:
+            step = _scalar_step(b, segs, tail)
+            for i in range(nrec):
+                offs[i] = o
+                o = step(o)
     except IndexError:
         raise EOFError(i) from None
     if o > len(b):
@@ -553,10 +592,26 @@ def _record_offsets_u1(b: bytes, nrec: int, pre: int, base: int, isz: int) -> tu
 _BLOCKED_MIN_RECORDS = 1 << 17  # below this the plain scan is as fast
 
 
-def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) -> tuple[np.ndarray, int]:
+def _vector_step(barr: np.ndarray, p: np.ndarray, segs, tail: int, seen: np.ndarray | None = None):
+    """The next record start of every position in ``p``, and whether its lengths were in the data
+    (and, with ``seen`` (one row of 256 per list), all plausible)."""
+    n = len(barr)
+    ok = np.ones(p.shape, bool)
+    for j, (gap, isz) in enumerate(segs):
+        cpos = p + gap
+        ok &= cpos < n
+        c = barr[np.minimum(cpos, n - 1)]
+        if seen is not None:
+            ok &= seen[j][c]
+        p = cpos + 1 + isz * c.astype(p.dtype)
+    return p + tail, ok
+
+
+def _record_offsets_blocked(b: bytes, nrec: int, segs: tuple[tuple[int, int], ...], tail: int) -> tuple[np.ndarray, int]:
     """The same as the sequential scan, mostly vectorised.
 
-    Record boundaries are a chain: the next start is ``o + base + isz * b[o + pre]``. The data is
+    Record boundaries are a chain: the next start is a function of the list lengths read at the
+    current one (``o + base + isz * b[o + pre]`` for one list). The data is
     cut into blocks and, in lockstep across all blocks, a speculative chain is followed from near
     the start of every block to the block's end. Each chain starts at the first position whose
     next few records all have list lengths seen in the first records of the element (almost
@@ -567,6 +622,7 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
     """
     n = len(b)
     barr = np.frombuffer(b, np.uint8)
+    step = _scalar_step(b, segs, tail)
     pdt = np.int32 if n < (1 << 31) - (1 << 20) else np.int64  # byte positions
     nblocks_target = int(max(16, min(8192, nrec // 64)))
     bk = max(256, -(-n // nblocks_target))
@@ -575,25 +631,27 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
     limit = np.minimum(block0 + bk, n).astype(pdt)
 
     # List lengths seen in the first records (a short sequential scan) -> plausible starts.
-    seen = np.zeros(256, bool)
+    seen = np.zeros((len(segs), 256), bool)
     o = 0
     try:
         for _ in range(min(nrec, 4096)):
-            c = b[o + pre]
-            seen[c] = True
-            o += base + isz * c
+            for j, (gap, isz) in enumerate(segs):
+                o += gap
+                c = b[o]
+                seen[j, c] = True
+                o += 1 + isz * c
+            o += tail
     except IndexError:
         pass
-    longest = base + isz * int(np.flatnonzero(seen).max()) if seen.any() else base
+    longest = tail + sum(gap + 1 + isz * int(np.flatnonzero(seen[j]).max() if seen[j].any() else 0)
+                         for j, (gap, isz) in enumerate(segs))
     width = int(min(max(longest, 1), 1024))
     cand = block0[:, None] + np.arange(width, dtype=pdt)[None, :]
     ok = cand < limit[:, None]
     p = cand
     for _ in range(4):
-        cpos = np.minimum(p + pre, n - 1)
-        c = barr[cpos]
-        ok &= seen[c] & (p + pre < n)
-        p = p + base + isz * c.astype(pdt)
+        p, fine = _vector_step(barr, p, segs, tail, seen)
+        ok &= fine
     pos = np.where(ok.any(axis=1), cand[np.arange(nblocks), ok.argmax(axis=1)], block0).astype(pdt)
     del cand, ok, p
 
@@ -602,10 +660,7 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
     steps: list[tuple[np.ndarray, np.ndarray]] = []
     while len(ids):
         steps.append((ids, pos))
-        cpos = pos + pre
-        inb = cpos < n
-        cnt = barr[np.minimum(cpos, n - 1)].astype(pdt)
-        nxt = pos + base + isz * cnt
+        nxt, inb = _vector_step(barr, pos, segs, tail)
         stay = inb & (nxt < limit[ids])
         if not stay.all():
             leave = ~stay
@@ -618,8 +673,8 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
         lengths[s_ids] += 1
     first = np.cumsum(lengths) - lengths
     chains = np.empty(int(lengths.sum()), pdt)
-    for step, (s_ids, s_pos) in enumerate(steps):
-        chains[first[s_ids] + step] = s_pos
+    for k_step, (s_ids, s_pos) in enumerate(steps):
+        chains[first[s_ids] + k_step] = s_pos
     del steps
 
     on_chain = bytearray(n)  # 1 where some block's speculative chain has a record start
@@ -650,12 +705,12 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
                 walk.append(o)
                 got += 1
                 last = o
-                o += base + isz * b[o + pre]
+                o = step(o)
         except IndexError:
             raise EOFError(max(got - 1, 0)) from None
         segments.append(np.frombuffer(walk, np.int64).astype(pdt))
     try:
-        end = last + base + isz * b[last + pre]
+        end = step(last)
     except IndexError:
         raise EOFError(nrec - 1) from None
     if end > n:
@@ -663,18 +718,24 @@ def _record_offsets_blocked(b: bytes, nrec: int, pre: int, base: int, isz: int) 
     return np.concatenate(segments), end
 
 
-def _record_offsets_generic(b: bytes, nrec: int, pre: int, base: int, isz: int, fmt: str, where: str, el_name: str) -> tuple[np.ndarray, int]:
-    unpack = struct.Struct(fmt).unpack_from
+def _record_offsets_generic(b: bytes, nrec: int, segs, tail: int, bo: str, where: str, el_name: str) -> tuple[np.ndarray, int]:
+    """The sequential scan for lists with any integer length type; ``segs`` holds (gap, item size, property)."""
+    codes = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I"}
+    plan = [(gap, struct.Struct(bo + codes[p.count_dtype.str[1:]]).unpack_from, p.count_dtype.itemsize, isz)
+            for gap, isz, p in segs]
     offs = array("q", bytes(8 * nrec))
     o = 0
     i = 0
     try:
         for i in range(nrec):
             offs[i] = o
-            k = unpack(b, o + pre)[0]
-            if k < 0:
-                raise InputError(where, f"element '{el_name}' has a list of negative length {k}")
-            o += base + isz * k
+            for gap, unpack, cs, isz in plan:
+                o += gap
+                k = unpack(b, o)[0]
+                if k < 0:
+                    raise InputError(where, f"element '{el_name}' has a list of negative length {k}")
+                o += cs + isz * k
+            o += tail
     except struct.error:
         raise EOFError(i) from None
     if o > len(b):
@@ -684,70 +745,64 @@ def _record_offsets_generic(b: bytes, nrec: int, pre: int, base: int, isz: int, 
 
 def _read_variable_tail(stream: _Stream, el: PlyElementHeader, req: _Request, outs: _Outputs, start: int,
                         bo: str, where: str, heads: dict[str, np.ndarray] | None = None):
-    """Parse records ``start..count`` of an element with one variable-length list.
+    """Parse records ``start..count`` of an element with variable-length lists (one or several).
 
-    Returns the list lengths of those records and, per kept list, the flat values of the whole
-    element: ``heads[name]`` (the values of records ``0..start``, already read) followed by the
-    values gathered here, written straight into one array.
+    Returns, per list property, the lengths of those records' lists and, per kept list, the flat
+    values of the whole element: ``heads[name]`` (the values of records ``0..start``, already
+    read) followed by the values gathered here, written straight into one array.
     """
     nrec = el.count - start
     b = stream.read_rest()
-    lp_index = next(i for i, p in enumerate(el.properties) if p.is_list)
-    lp = el.properties[lp_index]
-    pre = sum(p.dtype.itemsize for p in el.properties[:lp_index])
-    post = sum(p.dtype.itemsize for p in el.properties[lp_index + 1:])
-    cdt = lp.count_dtype.newbyteorder(bo)
-    cs, isz = cdt.itemsize, lp.dtype.itemsize
-    base = pre + cs + post
+    segs, tail = _layout(el)
     try:
-        if cdt.itemsize == 1 and cdt.kind == "u":
-            offs, end = _record_offsets_u1(b, nrec, pre, base, isz)
+        if all(p.count_dtype == np.uint8 for _, _, p in segs):
+            offs, end = _record_offsets_u1(b, nrec, tuple((gap, isz) for gap, isz, _ in segs), tail)
         else:
-            fmt = bo + {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I"}[cdt.str[1:]]
-            offs, end = _record_offsets_generic(b, nrec, pre, base, isz, fmt, where, el.name)
+            offs, end = _record_offsets_generic(b, nrec, segs, tail, bo, where, el.name)
     except EOFError as e:
         raise _truncated(where, el, start + int(e.args[0])) from None
     if end > len(b):
         raise _truncated(where, el, el.count - 1)
 
-    counts = _gather(b, offs + pre, cdt).astype(np.int32)
+    # Walk the properties in record order with one byte position per record.
+    wanted = set(outs.columns) | {name for g in req.groups for name in g.props}
+    pos = offs.astype(np.int64)
+    all_counts: dict[str, np.ndarray] = {}
     flat: dict[str, np.ndarray] = {}
-    item_dt = lp.dtype.newbyteorder(bo)
-    if lp.name in req.lists:
-        head = (heads or {}).get(lp.name)
-        h = 0 if head is None else len(head)
-        total = int(counts.sum(dtype=np.int64))
-        out = np.empty(h + total, req.lists[lp.name])
-        if h:
-            out[:h] = head
-        cur = h
-        for a in range(0, nrec, _GATHER_RECORDS):
-            c = counts[a:a + _GATHER_RECORDS]
-            m = int(c.sum(dtype=np.int64))
-            if m == 0:
-                continue
-            starts = offs[a:a + _GATHER_RECORDS].astype(np.int64) + (pre + cs)
-            first_item = np.cumsum(c, dtype=np.int64) - c
-            pos = np.repeat(starts - first_item * isz, c)
-            pos += np.arange(m, dtype=np.int64) * isz
-            out[cur:cur + m] = _gather(b, pos, item_dt)
-            cur += m
-        flat[lp.name] = out
-    # Scalar properties around the list.
-    rel = 0
-    for i, p in enumerate(el.properties):
-        if p.is_list:
+    for p in el.properties:
+        if not p.is_list:
+            if p.name in wanted:
+                outs.fill_from_values(p.name, _gather(b, pos, p.dtype.newbyteorder(bo)), start)
+            pos += p.dtype.itemsize
             continue
-        wanted = p.name in outs.columns or any(p.name in g.props for g in req.groups)
-        if wanted:
-            if i < lp_index:
-                pos = offs + rel
-            else:
-                pos = offs.astype(np.int64) + (pre + cs + (rel - pre)) + counts.astype(np.int64) * isz
-            outs.fill_from_values(p.name, _gather(b, pos, p.dtype.newbyteorder(bo)), start)
-        rel += p.dtype.itemsize
+        cdt = p.count_dtype.newbyteorder(bo)
+        cs, isz = cdt.itemsize, p.dtype.itemsize
+        counts = _gather(b, pos, cdt).astype(np.int32)
+        all_counts[p.name] = counts
+        if p.name in req.lists:
+            item_dt = p.dtype.newbyteorder(bo)
+            head = (heads or {}).get(p.name)
+            h = 0 if head is None else len(head)
+            out = np.empty(h + int(counts.sum(dtype=np.int64)), req.lists[p.name])
+            if h:
+                out[:h] = head
+            cur = h
+            for a in range(0, nrec, _GATHER_RECORDS):
+                c = counts[a:a + _GATHER_RECORDS]
+                m = int(c.sum(dtype=np.int64))
+                if m == 0:
+                    continue
+                starts = pos[a:a + _GATHER_RECORDS] + cs
+                first_item = np.cumsum(c, dtype=np.int64) - c
+                ipos = np.repeat(starts - first_item * isz, c)
+                ipos += np.arange(m, dtype=np.int64) * isz
+                out[cur:cur + m] = _gather(b, ipos, item_dt)
+                cur += m
+            flat[p.name] = out
+        pos += cs
+        pos += counts.astype(np.int64) * isz
     stream.unread(memoryview(b)[end:])
-    return counts, flat
+    return all_counts, flat
 
 
 def _read_binary(fh: IO[bytes], header: PlyHeader, requests: dict[str, _Request], where: str, size: int | None) -> dict[str, _ElementData]:
@@ -775,44 +830,139 @@ def _read_binary(fh: IO[bytes], header: PlyHeader, requests: dict[str, _Request]
     return out
 
 
-def _read_with_plyfile(opener: Callable[[], IO[bytes]], header: PlyHeader, requests: dict[str, _Request], where: str) -> dict[str, _ElementData]:
-    import plyfile
+# ----------------------------------------------------------------------------- ASCII bodies
 
-    for el in header.elements:
-        # plyfile preallocates `count` records; refuse absurd counts before it tries.
-        if el.count > (1 << 34):
-            raise InputError(where, f"element '{el.name}' declares {el.count} records")
+
+_WHITESPACE = np.zeros(256, bool)
+_WHITESPACE[list(b" \t\r\n\v\f")] = True
+
+
+def _ascii_values(data: bytes, where: str, token_starts: np.ndarray, token_lines: np.ndarray) -> np.ndarray:
+    """Every whitespace-separated token of ``data`` as float64 (exact for every PLY integer type)."""
     try:
-        with opener() as fh:
-            data = plyfile.PlyData.read(fh, mmap=False)
-    except InputError:
-        raise
-    except MemoryError:
-        raise InputError(where, "PLY file too large to read into memory") from None
-    except Exception as e:  # plyfile.PlyParseError and friends: truncated, malformed values
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise InputError(where, f"cannot parse PLY body ({msg})") from None
-    out: dict[str, _ElementData] = {}
-    for name, req in requests.items():
+        vals = np.fromstring(data, dtype=np.float64, sep=" ")  # C speed; stops at anything odd
+        if len(vals) == len(token_starts):
+            return vals
+    except ValueError:
+        pass
+    # Spellings numpy's parser refuses but Python's float() takes ("Infinity"), or a bad token.
+    tokens = data.split()
+    out = np.empty(len(tokens), np.float64)
+    for i, t in enumerate(tokens):
         try:
-            pel = data[name]
-        except KeyError:
-            continue
-        el = header.element(name)
-        outs = _Outputs(el, req)
-        arr = pel.data
-        if len(arr):
-            outs.fill_scalars(arr, 0)
-        lists = {}
-        for lname, dt in req.lists.items():
-            col = arr[lname]
-            counts = np.fromiter((len(x) for x in col), np.int64, count=len(col))
-            if (counts < 0).any():  # pragma: no cover - plyfile never yields these
-                raise InputError(where, f"element '{name}' has a list of negative length")
-            flat = np.concatenate([np.asarray(x) for x in col]).astype(dt) if len(col) else np.zeros(0, dt)
-            lists[lname] = (counts.astype(np.int32), flat)
-        out[name] = _ElementData(el.count, outs.groups, outs.columns, lists)
+            out[i] = float(t)
+        except ValueError:
+            line = int(token_lines[i]) + 1
+            raise InputError(where, f"PLY body line {line} (after the header): {t[:40].decode('ascii', 'replace')!r} is not a number") from None
     return out
+
+
+def _as_type(vals: np.ndarray, dtype: np.dtype, where: str, what: Callable[[int], str]) -> np.ndarray:
+    """``vals`` (float64) as ``dtype``; integer types must get integers in their range."""
+    if dtype.kind == "f":
+        with np.errstate(over="ignore", invalid="ignore"):
+            return vals.astype(dtype)
+    info = np.iinfo(dtype)
+    bad = ~((vals == np.floor(vals)) & (vals >= info.min) & (vals <= info.max))  # NaN fails too
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(where, f"{what(i)}: {float(vals[i])!r} is not a {dtype.name} value")
+    return vals.astype(dtype)
+
+
+def _read_ascii(fh: IO[bytes], header: PlyHeader, requests: dict[str, _Request], where: str) -> dict[str, _ElementData]:
+    """ASCII body, one record a line (blank lines are skipped), parsed with vectorised numpy.
+
+    The tokens are parsed into one float64 array; each record's first token is known from its
+    line, so properties (any number of lists included) are gathered for all records of an
+    element at once, property by property.
+    """
+    data = _Stream(fh).read_rest()
+    buf = np.frombuffer(data, np.uint8)
+    ws = _WHITESPACE[buf]
+    starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))  # first byte of each token
+    del ws
+    lines = np.searchsorted(np.flatnonzero(buf == 10), starts)  # line (0-based) of each token
+    vals = _ascii_values(data, where, starts, lines)
+    del starts, buf
+    ntok = len(vals)
+    rec_first = np.flatnonzero(np.diff(lines, prepend=-1))  # first token of each non-empty line
+    rec_end = np.append(rec_first[1:], ntok)
+    out: dict[str, _ElementData] = {}
+    last = max((i for i, e in enumerate(header.elements) if e.name in requests), default=-1)
+    line0 = 0  # records are the non-empty lines, in order
+    for el in header.elements[: last + 1]:
+        n = el.count
+        if not el.properties:
+            if el.name in requests:
+                out[el.name] = _ElementData(n)
+            continue
+        if line0 + n > len(rec_first):
+            raise _truncated(where, el, len(rec_first) - line0)
+        req = requests.get(el.name)
+        first, end = rec_first[line0:line0 + n], rec_end[line0:line0 + n]
+        line0 += n
+        if req is None and not el.has_lists:
+            bad = (end - first) != len(el.properties)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise InputError(where, f"element '{el.name}' record {i} (body line {int(lines[first[i]]) + 1}) has "
+                                        f"{int(end[i] - first[i])} values; expected {len(el.properties)}")
+            continue
+        out_el = _ascii_element(vals, lines, first, end, el, req or _Request(), where,
+                                int(rec_first[-1]) if len(rec_first) else -1)
+        if req is not None:
+            out[el.name] = out_el
+    return out
+
+
+def _ascii_element(vals: np.ndarray, lines: np.ndarray, first: np.ndarray, end: np.ndarray, el: PlyElementHeader,
+                   req: _Request, where: str, last_line_first: int) -> _ElementData:
+    """One element's records: ``first``/``end`` index each record's tokens in ``vals``."""
+    outs = _Outputs(el, req)
+    n = el.count
+    pos = first.astype(np.int64)  # the next token of each record
+
+    def at(i: int) -> str:
+        return f"element '{el.name}' record {i} (body line {int(lines[first[i]]) + 1})"
+
+    def need(k: np.ndarray | int, p: PlyProperty) -> None:
+        short = pos + k > end
+        if short.any():
+            i = int(np.argmax(short))
+            if first[i] == last_line_first:  # the file's last line, cut short
+                raise InputError(where, f"truncated: {at(i)}, the last line, ends before property '{p.name}'")
+            raise InputError(where, f"{at(i)} ends before property '{p.name}' ({int(end[i] - first[i])} values)")
+
+    lists: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    wanted = set(req.columns) | {name for g in req.groups for name in g.props}
+    for p in el.properties:
+        if not p.is_list:
+            need(1, p)
+            if p.name in wanted:
+                outs.fill_from_values(p.name, _as_type(vals[pos], p.dtype, where, lambda i: f"{at(i)} property '{p.name}'"), 0)
+            pos += 1
+            continue
+        need(1, p)
+        counts = _as_type(vals[pos], p.count_dtype, where, lambda i: f"{at(i)} length of list '{p.name}'").astype(np.int64)
+        if (counts < 0).any():
+            i = int(np.argmax(counts < 0))
+            raise InputError(where, f"{at(i)}: list '{p.name}' has negative length {int(counts[i])}")
+        pos += 1
+        need(counts, p)
+        if p.name in req.lists:
+            total = int(counts.sum())
+            idx = np.repeat(pos - (np.cumsum(counts) - counts), counts) + np.arange(total, dtype=np.int64)
+            items = _as_type(vals[idx], p.dtype, where, lambda j: f"element '{el.name}' list '{p.name}' item {j}")
+            lists[p.name] = (counts.astype(np.int32), items.astype(req.lists[p.name]))
+        pos += counts
+    extra = pos != end
+    if extra.any():
+        i = int(np.argmax(extra))
+        raise InputError(where, f"{at(i)} has {int(end[i] - first[i])} values; expected {int(pos[i] - first[i])}")
+    for name, dt in req.lists.items():
+        lists.setdefault(name, (np.zeros(n, np.int32), np.zeros(0, dt)))
+    return _ElementData(n, outs.groups, outs.columns, lists)
 
 
 def _file_size(fh: IO[bytes]) -> int | None:
@@ -831,18 +981,14 @@ def _read_elements(where: str, opener: Callable[[], IO[bytes]], build: Callable[
             header = _parse_header(fh, where)
             requests = build(header)
             if header.format != "ascii":
-                try:
-                    return header, _read_binary(fh, header, requests, where, _file_size(fh))
-                except _NeedPlyfile:
-                    pass
-            else:
-                size = _file_size(fh)
-                if size is not None:
-                    # Every ASCII value takes at least one character and one separator.
-                    need = sum(el.count * 2 * len(el.properties) for el in header.elements) - 1
-                    if need > size - header.header_bytes:
-                        raise InputError(where, "truncated: the body is too short for the element counts in the header")
-        return header, _read_with_plyfile(opener, header, requests, where)
+                return header, _read_binary(fh, header, requests, where, _file_size(fh))
+            size = _file_size(fh)
+            if size is not None:
+                # Every ASCII value takes at least one character and one separator.
+                need = sum(el.count * 2 * len(el.properties) for el in header.elements) - 1
+                if need > size - header.header_bytes:
+                    raise InputError(where, "truncated: the body is too short for the element counts in the header")
+            return header, _read_ascii(fh, header, requests, where)
     except BaseException as e:
         raise _as_input_error(e, where) from None
 

@@ -1,17 +1,27 @@
-"""The shared PLY reader: layouts, fast paths against plyfile, and every kind of bad file."""
+"""The shared PLY reader: layouts, fast paths against plyfile, and every kind of bad file.
+
+plyfile (GPL-3.0) is only a test oracle here (the ``test`` extra), never a runtime dependency:
+files written by plyfile itself are read by ``_ply`` and compared with what plyfile reads back.
+"""
 
 from __future__ import annotations
 
+import warnings
 import zipfile
 
 import numpy as np
-import plyfile
 import pytest
 
 from fixtures_scenes import grid, write_ply
 from scenic_usd.converters import _ply
 from scenic_usd.converters._ply import read_ply_header, read_ply_mesh
 from scenic_usd.errors import InputError
+
+try:
+    import plyfile  # the oracle; in the ``test`` extra
+except ImportError:  # pragma: no cover - the bad-file tests still run without it
+    plyfile = None
+oracle = pytest.mark.skipif(plyfile is None, reason="plyfile (the test oracle) is not installed")
 
 
 def _verts(pts, **extra):
@@ -37,6 +47,7 @@ def _random_mesh(rng, nv=60, nf=200, sizes=(3, 4)):
     return pts, faces
 
 
+@oracle
 @pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian", "ascii"])
 @pytest.mark.parametrize("sizes", [(3,), (4,), (3, 4), (3, 4, 5, 7)])
 def test_layouts_match_plyfile(tmp_path, fmt, sizes):
@@ -93,12 +104,42 @@ def test_blocked_offsets_equal_sequential_scan(seed, monkeypatch):
     buf += b"\x07" * 5  # trailing bytes of a following element
     b = bytes(buf)
     monkeypatch.setattr(_ply, "_BLOCKED_MIN_RECORDS", 10**9)
-    seq, seq_end = _ply._record_offsets_u1(b, n, pre, pre + 1 + post, isz)
-    blk, blk_end = _ply._record_offsets_blocked(b, n, pre, pre + 1 + post, isz)
+    segs = ((pre, isz),)
+    seq, seq_end = _ply._record_offsets_u1(b, n, segs, post)
+    blk, blk_end = _ply._record_offsets_blocked(b, n, segs, post)
     np.testing.assert_array_equal(seq, blk)
     assert seq_end == blk_end == len(b) - 5
     with pytest.raises(EOFError):
-        _ply._record_offsets_blocked(b[: len(b) - 40], n, pre, pre + 1 + post, isz)
+        _ply._record_offsets_blocked(b[: len(b) - 40], n, segs, post)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_blocked_offsets_with_two_lists_equal_sequential_scan(seed, monkeypatch):
+    # Records "gap0, len0, items0, gap1, len1, items1, tail" (faces with vertex_indices and texcoord).
+    rng = np.random.default_rng(10 + seed)
+    n = 3000
+    segs, tail = [(((0, 4), (0, 4)), 0), (((2, 4), (1, 8)), 3), (((0, 2), (4, 1)), 1)][seed]
+    buf = bytearray()
+    starts = []
+    for _ in range(n):
+        starts.append(len(buf))
+        for gap, isz in segs:
+            c = int(rng.choice([0, 3, 4, 6, 9]))
+            buf += rng.integers(0, 256, gap, dtype=np.uint8).tobytes() + bytes([c])
+            buf += rng.integers(0, 256, isz * c, dtype=np.uint8).tobytes()
+        buf += rng.integers(0, 256, tail, dtype=np.uint8).tobytes()
+    end = len(buf)
+    buf += b"\x05" * 7
+    b = bytes(buf)
+    monkeypatch.setattr(_ply, "_BLOCKED_MIN_RECORDS", 10**9)
+    seq, seq_end = _ply._record_offsets_u1(b, n, segs, tail)
+    blk, blk_end = _ply._record_offsets_blocked(b, n, segs, tail)
+    np.testing.assert_array_equal(seq, starts)
+    np.testing.assert_array_equal(blk, starts)
+    assert seq_end == blk_end == end
+    for fn in (_ply._record_offsets_u1, _ply._record_offsets_blocked):
+        with pytest.raises(EOFError):
+            fn(b[: end - 30], n, segs, tail)
 
 
 def test_quads_colors_normals_alpha_and_extra_vertex_props(tmp_path):
@@ -158,6 +199,7 @@ def _expect(path, pattern, **kw):
     with pytest.raises(InputError, match=pattern) as e:
         read_ply_mesh(path, **kw)
     assert str(path) in str(e.value)
+    assert "\n" not in str(e.value), "errors are one line"
     return e.value
 
 
@@ -316,3 +358,216 @@ def test_mixed_coordinate_types_and_non_adjacent_fields(tmp_path):
     np.testing.assert_array_equal(m.points[:, 0], pts[:, 0])
     np.testing.assert_array_equal(m.points[:, 1:], pts[:, 1:].astype(np.float32))
     np.testing.assert_array_equal(m.face_indices, [0, 1, 2, 2, 3, 4])
+
+
+# ----------------------------------------------------------------------------- files written by plyfile
+
+
+_FORMATS = {"ascii": dict(text=True), "binary_little_endian": dict(byte_order="<"), "binary_big_endian": dict(byte_order=">")}
+
+
+def _plyfile_write(path, fmt, elements):
+    """Write ``elements`` [(name, {prop: values}, {list prop: (length type, item type)})] with plyfile."""
+    out = []
+    for name, cols, list_types in elements:
+        n = len(next(iter(cols.values())))
+        dt = [(k, "O") if k in list_types else (k, np.asarray(v).dtype.str) for k, v in cols.items()]
+        arr = np.empty(n, dt)
+        for k, v in cols.items():
+            if k in list_types:
+                for i, x in enumerate(v):
+                    arr[k][i] = np.asarray(x, list_types[k][1])
+            else:
+                arr[k] = v
+        out.append(plyfile.PlyElement.describe(arr, name, len_types={k: t[0] for k, t in list_types.items()},
+                                               val_types={k: t[1] for k, t in list_types.items()}))
+    plyfile.PlyData(out, **_FORMATS[fmt]).write(str(path))
+    return path
+
+
+def _plyfile_read(path):
+    with warnings.catch_warnings():  # plyfile's loadtxt warns about every empty ASCII list
+        warnings.simplefilter("ignore", UserWarning)
+        return plyfile.PlyData.read(str(path))
+
+
+def _read_everything(path):
+    """Every property of every element through ``_ply``'s own reader (scalars and lists alike)."""
+    def build(h):
+        return {e.name: _ply._Request(columns=tuple(p.name for p in e.properties if not p.is_list),
+                                      lists={p.name: p.dtype for p in e.properties if p.is_list}) for e in h.elements}
+    return _ply._read_elements(str(path), lambda: open(path, "rb"), build)[1]
+
+
+def _assert_same_as_plyfile(path):
+    ref = _plyfile_read(path)
+    ours = _read_everything(path)
+    assert set(ours) == {e.name for e in ref.elements}
+    for e in ref.elements:
+        got = ours[e.name]
+        assert got.count == e.count
+        for p in e.properties:
+            col = e.data[p.name]
+            if isinstance(p, plyfile.PlyListProperty):
+                counts, flat = got.lists[p.name]
+                np.testing.assert_array_equal(counts, [len(x) for x in col], err_msg=f"{e.name}.{p.name}")
+                want = np.concatenate([np.asarray(x) for x in col]) if len(col) else np.zeros(0)
+                assert flat.dtype == want.dtype or len(want) == 0
+                np.testing.assert_array_equal(flat, want, err_msg=f"{e.name}.{p.name}")
+            else:
+                assert got.columns[p.name].dtype == col.dtype.newbyteorder("=")
+                np.testing.assert_array_equal(got.columns[p.name], col, err_msg=f"{e.name}.{p.name}")
+
+
+def _scene_elements(rng, nv=80, nf=300, sizes=(3, 4, 5), texcoord_first=False, count_type="u1", empty_tex=False):
+    pts = rng.standard_normal((nv, 3)).astype(np.float32) * 1e3
+    vertex = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2],
+              "nx": rng.random(nv).astype(np.float32), "ny": rng.random(nv).astype(np.float32),
+              "nz": rng.random(nv).astype(np.float32),
+              "red": rng.integers(0, 256, nv).astype(np.uint8), "green": rng.integers(0, 256, nv).astype(np.uint8),
+              "blue": rng.integers(0, 256, nv).astype(np.uint8), "quality": rng.random(nv),
+              "label": rng.integers(-5, 5, nv).astype(np.int16)}
+    faces = [rng.integers(0, nv, rng.choice(sizes)) for _ in range(nf)]
+    tex = [rng.random(2 * len(f)).astype(np.float32) for f in faces]
+    if empty_tex:
+        for i in range(0, nf, 3):
+            tex[i] = np.zeros(0, np.float32)
+    face = {"texcoord": tex, "vertex_indices": faces} if texcoord_first else {"vertex_indices": faces, "texcoord": tex}
+    face["segment_id"] = np.arange(nf, dtype=np.int32) * 3 - 7
+    face["material"] = rng.integers(0, 9, nf).astype(np.uint8)
+    lists = {"vertex_indices": (count_type, "i4"), "texcoord": (count_type, "f4")}
+    # An element scenic-usd does not read, between the two it does, with a list of its own.
+    camera = {"id": np.arange(4, dtype=np.int32), "view": [rng.random(k) for k in (0, 3, 16, 1)], "fov": rng.random(4)}
+    elements = [("vertex", vertex, {}), ("camera", camera, {"view": ("u1", "f8")}), ("face", face, lists)]
+    return elements, pts, faces, face["segment_id"]
+
+
+@oracle
+@pytest.mark.parametrize("fmt", list(_FORMATS))
+@pytest.mark.parametrize("variant", ["mixed", "triangles", "texcoord_first", "int_counts", "empty_texcoords"])
+def test_plyfile_written_files_read_the_same(tmp_path, fmt, variant):
+    rng = np.random.default_rng(abs(hash((fmt, variant))) % 2**32)
+    kw = {"mixed": {}, "triangles": {"sizes": (3,)}, "texcoord_first": {"texcoord_first": True},
+          "int_counts": {"count_type": "i4"}, "empty_texcoords": {"empty_tex": True}}[variant]
+    elements, pts, faces, seg = _scene_elements(rng, **kw)
+    p = _plyfile_write(tmp_path / "scene.ply", fmt, elements)
+    _assert_same_as_plyfile(p)
+    m = read_ply_mesh(p, vertex_props=("quality", "label"))
+    ref = _plyfile_read(p)
+    v = ref["vertex"]
+    np.testing.assert_array_equal(m.points, pts)
+    np.testing.assert_array_equal(m.normals, np.stack([v["nx"], v["ny"], v["nz"]], 1))
+    np.testing.assert_allclose(m.colors, np.stack([v["red"], v["green"], v["blue"]], 1) / 255.0, rtol=1e-6)
+    np.testing.assert_array_equal(m.vertex_props["quality"], v["quality"])
+    np.testing.assert_array_equal(m.vertex_props["label"], v["label"])
+    np.testing.assert_array_equal(m.face_counts, [len(f) for f in faces])
+    np.testing.assert_array_equal(m.face_indices, np.concatenate(faces))
+    # Against what plyfile reads back, not `seg`: plyfile (1.x) writes the scalars of big-endian
+    # elements that have list properties in native (little-endian) order, and reads them back as
+    # written; the file holds those bytes, so `_ply` must read what plyfile reads.
+    np.testing.assert_array_equal(m.face_props["segment_id"], ref["face"]["segment_id"])
+    if fmt != "binary_big_endian":
+        np.testing.assert_array_equal(m.face_props["segment_id"], seg)
+    assert m.face_indices.dtype == np.int32 and m.face_counts.dtype == np.int32
+
+
+@oracle
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian"])
+def test_plyfile_written_multi_list_faces_on_the_blocked_scan(tmp_path, fmt, monkeypatch):
+    # Enough mixed faces for the vectorised (blocked) offset scan, and a fixed run before the switch.
+    monkeypatch.setattr(_ply, "_BLOCKED_MIN_RECORDS", 64)
+    monkeypatch.setattr(_ply, "_CHUNK_BYTES", 512)
+    monkeypatch.setattr(_ply, "_GATHER_RECORDS", 100)
+    rng = np.random.default_rng(21)
+    elements, _, faces, _ = _scene_elements(rng, nf=5000, sizes=(3, 4, 4, 6))
+    face = elements[2][1]
+    for i in range(200):  # a long run of triangles first: the fixed-size path, then the switch
+        face["vertex_indices"][i] = face["vertex_indices"][i][:3] if len(face["vertex_indices"][i]) >= 3 else np.array([0, 1, 2])
+        face["texcoord"][i] = np.zeros(6, np.float32) + i
+    p = _plyfile_write(tmp_path / "big.ply", fmt, elements)
+    _assert_same_as_plyfile(p)
+
+
+@oracle
+def test_plyfile_ascii_point_cloud_and_vertex_only_scalars(tmp_path):
+    rng = np.random.default_rng(4)
+    n = 50
+    v = {"x": rng.random(n), "y": rng.random(n), "z": rng.random(n),  # doubles
+         "intensity": rng.integers(0, 65535, n).astype(np.uint16), "t": rng.random(n).astype(np.float32),
+         "flag": rng.integers(-128, 127, n).astype(np.int8), "id": rng.integers(0, 2**32 - 1, n).astype(np.uint32)}
+    p = _plyfile_write(tmp_path / "cloud.ply", "ascii", [("vertex", v, {})])
+    _assert_same_as_plyfile(p)
+    m = read_ply_mesh(p, vertex_props=("intensity", "id"))
+    assert m.face_counts is None and m.points.dtype == np.float64
+    np.testing.assert_array_equal(m.points, np.stack([v["x"], v["y"], v["z"]], 1))
+    np.testing.assert_array_equal(m.vertex_props["id"], v["id"])
+
+
+# ----------------------------------------------------------------------------- bad ASCII and multi-list files
+
+
+def _ascii(tmp_path, body: str, face_extra: str = "") -> object:
+    p = tmp_path / "bad.ply"
+    p.write_bytes(("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                   "element face 2\nproperty list uchar int vertex_indices\n" + face_extra + "end_header\n" + body).encode())
+    return p
+
+
+VERTS = "0 0 0\n1 0 0\n0 1 0\n"
+
+
+@pytest.mark.parametrize("body, extra, pattern", [
+    (VERTS + "3 0 1 2\n3 0 1 2 9\n", "", "record 1 .*has 5 values; expected 4"),
+    (VERTS + "3 0 1\n3 0 1 2\n", "", "record 0 .*ends before property 'vertex_indices'"),
+    (VERTS + "3 0 1 2\n3 0 1\n", "", "truncated"),
+    (VERTS + "3 0 1 2\n", "", "truncated"),
+    ("0 0 0\n1 0 zero\n0 1 0\n3 0 1 2\n3 0 1 2\n", "", "line 2 .*'zero' is not a number"),
+    (VERTS + "3 0 1 2\n3.5 0 1 2\n", "", "length of list 'vertex_indices': 3.5 is not a uint8"),
+    (VERTS + "3 0 1 2\n300 0 1 2\n", "", "is not a uint8"),
+    (VERTS + "3 0 1 2\n3 0 1.5 2\n", "", "list 'vertex_indices' item 4: 1.5 is not a int32"),
+    (VERTS + "3 0 1 2 2 0.5 0.5\n3 0 1 2 1\n", "property list uchar float texcoord\n", "ends before property 'texcoord'|truncated"),
+    (VERTS + "3 0 1 2 1 0.5\n3 0 1 2 0 7\n", "property list uchar float texcoord\n", "record 1 .*has 6 values; expected 5"),
+    ("0 0 0\n1 nan 0\n0 1 0\n3 0 1 2\n3 0 1 2\n", "", "vertex 1 has a NaN"),
+])
+def test_bad_ascii_bodies(tmp_path, body, extra, pattern):
+    _expect(_ascii(tmp_path, body, extra), pattern)
+
+
+def test_ascii_tolerates_blank_lines_crlf_and_odd_spacing(tmp_path):
+    p = _ascii(tmp_path, "0 0 0\r\n\n  1\t0 0  \r\n0 1 0\n3 0 1 2\n\n3 2 1 0")  # no final newline either
+    m = read_ply_mesh(p)
+    np.testing.assert_array_equal(m.face_indices, [0, 1, 2, 2, 1, 0])
+    np.testing.assert_array_equal(m.points[1], [1, 0, 0])
+
+
+def _multi_list_binary(tmp_path, count_type="uchar"):
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
+    faces = [[0, 1, 2], [0, 1, 2, 3], [1, 2, 3], [0, 2, 3, 1]]
+    hdr = ("ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+           f"element face 4\nproperty list {count_type} int vertex_indices\nproperty list {count_type} float texcoord\nend_header\n")
+    cdt = {"uchar": "<u1", "int": "<i4"}[count_type]
+    body = pts.astype("<f4").tobytes()
+    for f in faces:
+        body += np.asarray(len(f), cdt).tobytes() + np.asarray(f, "<i4").tobytes()
+        body += np.asarray(2 * len(f), cdt).tobytes() + np.zeros(2 * len(f), "<f4").tobytes()
+    p = tmp_path / "ml.ply"
+    p.write_bytes(hdr.encode() + body)
+    return p, faces
+
+
+@pytest.mark.parametrize("count_type", ["uchar", "int"])
+@pytest.mark.parametrize("cut", [1, 9, 30])
+def test_truncated_multi_list_binary(tmp_path, count_type, cut):
+    p, faces = _multi_list_binary(tmp_path, count_type)
+    np.testing.assert_array_equal(read_ply_mesh(p).face_indices, np.concatenate(faces))
+    p.write_bytes(p.read_bytes()[:-cut])
+    _expect(p, "truncated")
+
+
+def test_negative_list_length_in_multi_list_binary(tmp_path):
+    p, _ = _multi_list_binary(tmp_path, "int")
+    data = bytearray(p.read_bytes())
+    off = data.index(b"end_header\n") + 11 + 48 + (4 + 12) + (4 + 24)  # second face's vertex count
+    data[off:off + 4] = np.asarray(-2, "<i4").tobytes()
+    p.write_bytes(bytes(data))
+    _expect(p, "negative length")

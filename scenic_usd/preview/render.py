@@ -9,6 +9,7 @@ about 3.5 times the frame time.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 import sys
@@ -100,6 +101,9 @@ def check_output(path: str | os.PathLike, size: tuple[int, int]) -> Path:
         raise InputError(path, f"output must end in {', '.join(OUTPUT_SUFFIXES)}")
     if suffix == ".mp4" and (size[0] % 2 or size[1] % 2):
         raise InputError("--size", f"an MP4 (H.264, yuv420p) needs an even width and height, got {size[0]}x{size[1]}")
+    if suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise InputError(path, "MP4 needs ffmpeg, an optional install (its build is GPL): "
+                               "pip install 'scenic-usd[video]', or write a .gif or .png")
     if path.is_dir():
         raise InputError(path, "is a folder")
     return path
