@@ -31,8 +31,9 @@ what carries over between segments in a small :class:`RolloutState` and runs nam
    only a final approach arrives, so a goal is never met in passing a tolerance away;
    after the last goal the rollout ends. Otherwise all 30 frames are kept. It also ends after
    ``max_segments``.
-6. ``finish``: the contact clean-up (``scenic_usd.body.footlock``: labels with hysteresis, feet
-   pinned by two-bone IK while in contact) on the whole motion, then the arrays.
+6. ``finish``: the contact clean-up (``scenic_usd.body.footlock``: labels with hysteresis and
+   no state shorter than 6 frames, feet pinned by two-bone IK while in contact) on the whole
+   motion, then the arrays.
 
 Everything random comes from one ``torch.Generator`` seeded with ``seed``: the same inputs and
 seed give the same motion. The number of denoising steps has one owner, :meth:`make_sampler`:
@@ -232,6 +233,8 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
 
 
 FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far above it
+CONTACT_MIN_RUN = 6  # frames: the shortest contact state the clean-up keeps (see ScenicPipeline.cleanup)
+CONTACT_BLEND = 6  # frames of blend in and out of a foot pin
 
 
 def foot_ground_fn(surface):
@@ -507,8 +510,12 @@ class ScenicPipeline:
         snapped to it left a stair foot out of the leg's reach, sliding 1.7 cm a frame)."""
         from scenic_usd.body.footlock import cleanup_motion
 
+        # Runs of at least 6 frames (a fifth of a second: shorter than any stance or swing at
+        # 30 fps) with 6-frame blends: with footlock's 3 and 4 the model's flickering contact
+        # channel made pins engage and release every few frames (on the rough sample the feet's
+        # jerk went 164 -> 446 m/s^3, the body's 119 -> 192; with 6 and 6: 159).
         pos, rot, con = cleanup_motion(pos, rot, con, height_fn=foot_ground_fn(surface), fps=float(self.bundle.fps),
-                                       snap_pins=False)
+                                       snap_pins=False, min_run=CONTACT_MIN_RUN, blend_frames=CONTACT_BLEND)
         return pos.astype(np.float32), rot.astype(np.float32), con.astype(np.float32)
 
     # ------------------------------------------------------------------ rollout
