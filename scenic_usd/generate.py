@@ -249,11 +249,21 @@ def generate(
 
 
 def _write(result: GenerateResult, stage_path: Path, output: Path | None, options: GenerateOptions) -> None:
+    from scenic_usd.stage.motion_layers import writer_lock
+
+    root_layer = (output or stage_path).resolve()
+    # One writer at a time per root layer: two runs on one stage otherwise interleave, and one
+    # run's cleanup deletes the payloads the other's root layer now points at.
+    with writer_lock(root_layer):
+        _write_locked(result, stage_path, output, options, root_layer)
+
+
+def _write_locked(result: GenerateResult, stage_path: Path, output: Path | None, options: GenerateOptions,
+                  root_layer: Path) -> None:
     from scenic_usd.body.proxy import default_proxy
     from scenic_usd.stage.motion_layers import compose_samples, sample_name, samples_folder
     from scenic_usd.stage.skel_writer import MotionProvenance, SkelMotion, text_ranges, write_motion_layer
 
-    root_layer = (output or stage_path).resolve()
     samples_dir = samples_folder(root_layer)
     samples_dir.mkdir(parents=True, exist_ok=True)
     staging = staging_dir(samples_dir)
@@ -266,6 +276,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
     created = None
     try:
         digest = hashlib.sha256()
+        frames = max(len(s.root_pos) for s in result.samples)  # the shot: shorter samples hold their last pose
         for i, s in enumerate(result.samples):
             prov = MotionProvenance(
                 model_id=result.model_id, model_hash=result.model_hash, seed=s.seed,
@@ -274,7 +285,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
                 tool_version=scenic_usd.__version__)
             motion = SkelMotion(s.root_pos, s.local_rot, s.contacts, text_ranges(s.texts))
             layer = write_motion_layer(staging / f"{sample_name(i)}.usdc", motion, body, prov,
-                                       mesh_override=mesh_override)
+                                       mesh_override=mesh_override, hold_until=frames - 1)
             digest.update(layer.read_bytes())
         # Each run gets its own folder named by its content; the atomic rename of the root
         # layer is the commit point. A crash before it leaves the old stage and old samples.
@@ -285,7 +296,6 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
             os.replace(staging, run_dir)
             created = run_dir
         final_layers = [run_dir / f"{sample_name(i)}.usdc" for i in range(len(result.samples))]
-        frames = max(len(s.root_pos) for s in result.samples)
         written = compose_samples(stage_path, final_layers, frames, output_path=output, guide=result.route)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

@@ -233,3 +233,71 @@ def test_written_motion_follows_the_umask(tiny_model, stairs, tmp_path):
     assert stat.S_IMODE(run_dir.stat().st_mode) == 0o755
     assert stat.S_IMODE(result.sample_layers[0].stat().st_mode) == 0o644
     assert stat.S_IMODE(result.written.stat().st_mode) == 0o644
+
+
+def _arrays(tiny_model, stairs, seed):
+    opts = GenerateOptions(model=tiny_model, max_segments=1, sampler="ddim", steps=2, seed=seed)
+    return generate(stairs, opts, write=False, text_encoder=FakeEncoder()), opts
+
+
+def test_writer_gives_up_on_a_held_stage_lock_with_one_line(tiny_model, stairs, monkeypatch):
+    # issue 16: two runs on one stage must not interleave; one held too long is an error, not a loss
+    import fcntl
+
+    from scenic_usd.generate import _write
+    from scenic_usd.stage import motion_layers
+
+    result, opts = _arrays(tiny_model, stairs, 1)
+    before = stairs.read_bytes()
+    monkeypatch.setattr(motion_layers, "LOCK_TIMEOUT_S", 0.3)
+    with open(f"{stairs}.lock", "a") as other:  # another writer holds the stage
+        fcntl.flock(other, fcntl.LOCK_EX)
+        with pytest.raises(InputError) as info:
+            _write(result, stairs, None, opts)
+    message = str(info.value)
+    assert str(stairs) in message and "\n" not in message and "writing" in message
+    assert stairs.read_bytes() == before
+    assert not list(stairs.parent.rglob("*.usdc"))  # nothing half-written
+    _write(result, stairs, None, opts)  # released: the next writer goes ahead
+    assert result.written == stairs
+
+
+def test_two_writers_on_one_stage_take_turns(tiny_model, stairs, monkeypatch):
+    """Two runs writing one stage at once: before the lock, one run's cleanup deleted the
+    payloads the other had just composed, and the character vanished."""
+    import threading
+    import time
+
+    from scenic_usd.generate import _write
+    from scenic_usd.stage import motion_layers
+
+    runs = [_arrays(tiny_model, stairs, seed) for seed in (1, 2)]
+    compose = motion_layers.compose_samples
+
+    def slow_compose(*a, **k):  # widen the window in which the two writers overlap
+        time.sleep(0.3)
+        return compose(*a, **k)
+
+    monkeypatch.setattr(motion_layers, "compose_samples", slow_compose)
+    errors = []
+
+    def write(result, opts):
+        try:
+            _write(result, stairs, None, opts)
+        except BaseException as exc:  # noqa: BLE001 (reported below)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=write, args=run) for run in runs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    stage = Usd.Stage.Open(str(stairs))
+    character = stage.GetPrimAtPath("/World/Character")
+    vset = character.GetVariantSets().GetVariantSet(MOTION_VARIANT_SET)
+    assert vset.GetVariantNames() == ["sample_000"]
+    assert stage.GetPrimAtPath("/World/Character/Motion/Animation")  # its payload is there
+    last = [r for r, _ in runs if r.sample_layers and r.sample_layers[0].exists()]
+    assert len(last) == 1  # the later run replaced the earlier, as a re-run does
+    assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []

@@ -130,3 +130,55 @@ def test_open_rejects_missing_and_non_usd(tmp_path):
     txt.write_text("x")
     with pytest.raises(InputError, match="not a USD file name"):
         open_stage(txt)
+
+
+def test_composed_character_is_a_model_bounded_with_payloads_unloaded(simple_stage):
+    """/World/Character: kind component and an extentsHint in the root layer covering every
+    sample's motion, so a stage opened without loading payloads still has its bound; samples
+    shorter than the shot hold their last pose, and each variant says where its motion ends."""
+    from pxr import UsdSkel
+
+    from scenic_usd.body.proxy import default_proxy
+    from scenic_usd.stage.motion_layers import compose_samples
+    from scenic_usd.stage.skel_writer import MotionProvenance
+    from scenic_usd.stage.validate import ERROR, validate_stage
+    from test_skel_writer import random_motion, write_motion_layer
+
+    folder = simple_stage.parent / "simple.motion" / "run"
+    folder.mkdir(parents=True)
+    short, long_ = random_motion(t=24, seed=1), random_motion(t=31, seed=2)
+    short.root_pos[:, 0] -= 2.0  # the samples walk apart: the hint must cover both
+    layers = [write_motion_layer(folder / "sample_000.usdc", short, default_proxy(), MotionProvenance(), hold_until=30),
+              write_motion_layer(folder / "sample_001.usdc", long_, default_proxy(), MotionProvenance())]
+    compose_samples(simple_stage, layers, 31)
+
+    unloaded = Usd.Stage.Open(str(simple_stage), Usd.Stage.LoadNone)
+    character = unloaded.GetPrimAtPath("/World/Character")
+    assert Usd.ModelAPI(character).GetKind() == "component" and character.IsModel()
+    assert not unloaded.GetPrimAtPath("/World/Character/Motion")  # really unloaded
+    hinted = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_], useExtentsHint=True)
+    bound = hinted.ComputeWorldBound(character).ComputeAlignedRange()
+    assert not bound.IsEmpty()
+
+    loaded = Usd.Stage.Open(str(simple_stage))
+    vset = loaded.GetPrimAtPath("/World/Character").GetVariantSets().GetVariantSet("motionSample")
+    for name, end in (("sample_000", 23), ("sample_001", 30)):
+        vset.SetVariantSelection(name)
+        assert loaded.GetPrimAtPath("/World/Character").GetCustomDataByKey("scenic_usd:motionEndTimeCode") == end
+        for frame in range(0, 31, 5):
+            exact = UsdGeom.BBoxCache(frame, [UsdGeom.Tokens.default_], useExtentsHint=False)
+            r = exact.ComputeWorldBound(loaded.GetPrimAtPath("/World/Character")).ComputeAlignedRange()
+            assert all(bound.GetMin()[i] <= r.GetMin()[i] + 1e-4 and r.GetMax()[i] <= bound.GetMax()[i] + 1e-4
+                       for i in range(3)), (name, frame)
+    # the short sample shows its last pose from its end to the shot's end
+    vset.SetVariantSelection("sample_000")
+    anim = UsdSkel.Animation(loaded.GetPrimAtPath("/World/Character/Motion/Animation"))
+    assert anim.GetTranslationsAttr().GetTimeSamples()[-1] == 30
+    assert loaded.GetEndTimeCode() == 30
+    assert [str(f) for f in validate_stage(loaded) if f.severity == ERROR] == []
+    # re-composing with only the long sample replaces the hint with that sample's bound
+    compose_samples(simple_stage, layers[1:], 31)
+    again = Usd.Stage.Open(str(simple_stage), Usd.Stage.LoadNone)
+    narrower = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_], useExtentsHint=True) \
+        .ComputeWorldBound(again.GetPrimAtPath("/World/Character")).ComputeAlignedRange()
+    assert narrower.GetMin()[0] > bound.GetMin()[0] + 1.0

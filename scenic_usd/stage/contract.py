@@ -6,7 +6,10 @@ Every stage scenic-usd writes looks like this (``schemas/README.md`` is the long
       /World/Scene            Xform + ScenicSceneAPI (+ ScenicTextAnnotationAPI): geometry, surface field
       /World/Goals            Xform
         /World/Goals/Goal_000 Xform + ScenicGoalAPI, visited in scenic:goal:order
-      /World/Character        Xform + ScenicCharacterAPI; generated motion lives under it
+      /World/Character        Xform + ScenicCharacterAPI; generated motion lives under it: a
+                              kind component model with an extentsHint over every sample, a
+                              motionSample variant per sample; a sample shorter than the shot
+                              holds its last pose to the shot's end
 
 Internally everything is metres, Z up, 30 frames per second. A stage in other units or with Y
 up is read through ``StageFrame``, which converts both ways.

@@ -10,7 +10,9 @@ UsdSkel details that matter (see the brief in schemas/README.md):
 - translations, rotations and scales are authored together at every frame: a missing
   component silently falls back to the rest pose;
 - ``Vt.QuatfArray.FromNumpy`` takes (x, y, z, w); our quaternions are (w, x, y, z);
-- time samples are bulk-written through the Sdf API inside one ``Sdf.ChangeBlock``.
+- time samples are bulk-written through the Sdf API inside one ``Sdf.ChangeBlock``;
+- each joint's quaternions stay on one hemisphere over time (``hemisphere_continuous``);
+- extents are per frame, from the posed body; ``/Character``'s extentsHint spans the sample.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import BodyProxy
@@ -38,6 +40,7 @@ BODY = SKEL_ROOT.AppendChild("Body")
 
 MOTION_API = "ScenicMotionAPI"
 TEXT_API = stage_scene.TEXT_API
+MOTION_END_KEY = "scenic_usd:motionEndTimeCode"  # customData key path: the sample's own last frame
 
 
 @dataclass
@@ -113,8 +116,14 @@ def author_skel_motion(
     skeleton: Skeleton = SMPL22,
     root: Sdf.Path = CHARACTER_ROOT,
     mesh_override: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
-) -> None:
-    """Author the character under ``root`` on ``stage``'s edit target.
+    hold_until: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Author the character under ``root`` on ``stage``'s edit target; returns the (min, max)
+    corners of the posed body over every frame.
+
+    The body mesh and the SkelRoot carry an extent per frame (from the posed body). With
+    ``hold_until`` past the last frame, every time-sampled attribute gets one more sample there
+    equal to the last frame's, so a sample shorter than the shot holds its last pose.
 
     ``mesh_override`` = (vertices_bind (V, 3), faces (F, 3), joint_indices (V, K), joint_weights
     (V, K)) replaces the rigid proxy (a user's SMPL mesh with linear blend weights).
@@ -163,7 +172,7 @@ def author_skel_motion(
     mesh.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
     mesh.CreateOrientationAttr().Set(UsdGeom.Tokens.rightHanded)
     mesh.CreateDoubleSidedAttr().Set(False)
-    mesh.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*np.min(verts, 0).tolist()), Gf.Vec3f(*np.max(verts, 0).tolist())]))
+    mesh.CreateExtentAttr()  # time-sampled below, from the posed body
     mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.35, 0.55, 0.85)]))
     mesh_binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     mesh_binding.CreateSkeletonRel().SetTargets([skel_path])
@@ -188,38 +197,78 @@ def author_skel_motion(
 
     # Per-frame values, computed up front in numpy.
     glob_pos, glob_rot = forward_kinematics(motion.root_pos, motion.local_rot, skeleton)
-    posed = body.pose(glob_rot, glob_pos) if mesh_override is None else None
-    lo = (posed.min(axis=(0, 1)) if posed is not None else glob_pos.min(axis=(0, 1)) - 0.3)
-    hi = (posed.max(axis=(0, 1)) if posed is not None else glob_pos.max(axis=(0, 1)) + 0.3)
-    extent = Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())])
-    UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([extent[0], extent[1]]))
-    skel_root.CreateExtentAttr().Set(extent)
+    if mesh_override is None:
+        posed = np.asarray(body.pose(glob_rot, glob_pos), dtype=np.float64)
+        lo, hi = posed.min(axis=1), posed.max(axis=1)  # (T, 3) each
+    else:
+        lo, hi = _skinned_bounds(verts, joint_idx, joint_w, rest_world, glob_rot, glob_pos)
+    shot_lo, shot_hi = lo.min(axis=0), hi.max(axis=0)
 
-    quats = matrix_to_quaternion(motion.local_rot)  # (T, J, 4) as (w, x, y, z)
+    quats = hemisphere_continuous(matrix_to_quaternion(motion.local_rot))  # (T, J, 4) as (w, x, y, z)
     xyzw = np.ascontiguousarray(quats[..., [1, 2, 3, 0]], dtype=np.float32)
     translations = np.broadcast_to(offsets, (n_frames, n_joints, 3)).copy()
     translations[:, 0] = motion.root_pos
     translations = translations.astype(np.float32)
     scales = Vt.Vec3hArray.FromNumpy(np.ones((n_joints, 3), dtype=np.float16))
     contacts = None if motion.contacts is None else np.asarray(motion.contacts, np.float32)
+    extents = np.ascontiguousarray(np.stack([lo, hi], axis=1), dtype=np.float32)  # (T, 2, 3)
 
     t_attr = anim.CreateTranslationsAttr()
     r_attr = anim.CreateRotationsAttr()
     s_attr = anim.CreateScalesAttr()
     c_attr = schema_attr(prim, "scenic:motion:footContacts")
-    layer = stage.GetEditTarget().GetLayer()
-    paths_t = stage.GetEditTarget().MapToSpecPath(t_attr.GetPath())
-    paths_r = stage.GetEditTarget().MapToSpecPath(r_attr.GetPath())
-    paths_s = stage.GetEditTarget().MapToSpecPath(s_attr.GetPath())
-    paths_c = stage.GetEditTarget().MapToSpecPath(c_attr.GetPath())
+    e_mesh = mesh.GetExtentAttr()
+    e_root = skel_root.CreateExtentAttr()
+    target = stage.GetEditTarget()
+    layer = target.GetLayer()
+    spec = {name: target.MapToSpecPath(a.GetPath())
+            for name, a in (("t", t_attr), ("r", r_attr), ("s", s_attr), ("c", c_attr), ("em", e_mesh), ("er", e_root))}
+    # A sample shorter than the shot holds its last pose: the last frame's values again at hold_until.
+    frames = [(float(f), f) for f in range(n_frames)]
+    if hold_until is not None and hold_until > n_frames - 1:
+        frames.append((float(hold_until), n_frames - 1))
     with Sdf.ChangeBlock():
-        for f in range(n_frames):
-            tc = float(f)
-            layer.SetTimeSample(paths_t, tc, Vt.Vec3fArray.FromNumpy(translations[f]))
-            layer.SetTimeSample(paths_r, tc, Vt.QuatfArray.FromNumpy(xyzw[f]))
-            layer.SetTimeSample(paths_s, tc, scales)
+        for tc, f in frames:
+            layer.SetTimeSample(spec["t"], tc, Vt.Vec3fArray.FromNumpy(translations[f]))
+            layer.SetTimeSample(spec["r"], tc, Vt.QuatfArray.FromNumpy(xyzw[f]))
+            layer.SetTimeSample(spec["s"], tc, scales)
+            extent = Vt.Vec3fArray.FromNumpy(extents[f])
+            layer.SetTimeSample(spec["em"], tc, extent)
+            layer.SetTimeSample(spec["er"], tc, extent)
             if contacts is not None:
-                layer.SetTimeSample(paths_c, tc, Vt.FloatArray.FromNumpy(contacts[f]))
+                layer.SetTimeSample(spec["c"], tc, Vt.FloatArray.FromNumpy(contacts[f]))
+    return shot_lo, shot_hi
+
+
+def hemisphere_continuous(quats) -> np.ndarray:
+    """(T, J, 4) quaternions -> the same rotations with each joint's quaternions kept on one
+    hemisphere over time: q_t is negated when dot(q_t, q_t-1) < 0 (after q_t-1's own flip), so
+    a heading crossing 180 degrees does not jump from q to -q and tools that interpolate
+    components (retiming, game engines) do not spin the character."""
+    q = np.array(quats, dtype=np.float64)
+    if len(q) < 2:
+        return q
+    dots = np.einsum("tjc,tjc->tj", q[1:], q[:-1])
+    sign = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
+    q[1:] *= sign[..., None]
+    return q
+
+
+def _skinned_bounds(verts, joint_idx, joint_w, rest_world, glob_rot, glob_pos, chunk: int = 64):
+    """Per-frame (T, 3) min and max of a linear-blend-skinned mesh, as UsdSkel poses it: the bind
+    transforms are translations to ``rest_world`` and the geomBindTransform is the identity."""
+    verts = np.asarray(verts, np.float64)
+    idx = np.asarray(joint_idx, np.int64).reshape(len(verts), -1)
+    w = np.asarray(joint_w, np.float64).reshape(len(verts), -1)
+    local = verts[:, None, :] - np.asarray(rest_world, np.float64)[idx]  # (V, K, 3)
+    rot, pos = np.asarray(glob_rot, np.float64), np.asarray(glob_pos, np.float64)
+    lo, hi = [], []
+    for a in range(0, len(rot), chunk):
+        r, p = rot[a:a + chunk][:, idx], pos[a:a + chunk][:, idx]  # (t, V, K, 3, 3), (t, V, K, 3)
+        pts = (w[None, ..., None] * (np.einsum("tvkab,vkb->tvka", r, local) + p)).sum(axis=2)
+        lo.append(pts.min(axis=1))
+        hi.append(pts.max(axis=1))
+    return np.concatenate(lo), np.concatenate(hi)
 
 
 def write_motion_layer(
@@ -229,12 +278,24 @@ def write_motion_layer(
     prov: MotionProvenance,
     skeleton: Skeleton = SMPL22,
     mesh_override=None,
+    hold_until: int | None = None,
 ) -> Path:
-    """Write one sample as its own layer (usdc or usda by extension), atomically."""
+    """Write one sample as its own layer (usdc or usda by extension), atomically.
+
+    ``/Character`` is a model (kind ``component``) whose ``extentsHint`` bounds the posed body
+    over every frame. ``hold_until`` is the shot's last frame when this sample is shorter: the
+    sample then holds its last pose to there (schemas/README.md), its layer spans the shot, and
+    ``customData.scenic_usd.motionEndTimeCode`` on ``/Character`` says where its own motion ends."""
     path = Path(path)
     layer = Sdf.Layer.CreateAnonymous(path.suffix)
     stage = Usd.Stage.Open(layer)
-    author_root_metadata(layer, 0, motion.num_frames - 1)
-    author_skel_motion(stage, motion, body, prov, skeleton, CHARACTER_ROOT, mesh_override)
-    stage.SetDefaultPrim(stage.GetPrimAtPath(CHARACTER_ROOT))
+    last = motion.num_frames - 1
+    end = max(last, hold_until) if hold_until is not None else last
+    author_root_metadata(layer, 0, end)
+    lo, hi = author_skel_motion(stage, motion, body, prov, skeleton, CHARACTER_ROOT, mesh_override, hold_until)
+    character = stage.GetPrimAtPath(CHARACTER_ROOT)
+    Usd.ModelAPI(character).SetKind(Kind.Tokens.component)
+    UsdGeom.ModelAPI(character).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    character.SetCustomDataByKey(MOTION_END_KEY, float(last))
+    stage.SetDefaultPrim(character)
     return export_layer(layer, path)
