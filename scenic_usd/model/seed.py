@@ -32,23 +32,27 @@ ARMS_DOWN_DEG = 75.0  # how far the fallback lowers each arm from the T-pose
 
 
 def standing_seed(root_pos: np.ndarray, rot6d: np.ndarray, ground_z: Callable[[np.ndarray], np.ndarray],
-                  labels: np.ndarray | None, stand_label: int | None, n_seed: int) -> tuple[np.ndarray, np.ndarray]:
+                  labels: np.ndarray | None, stand_label: int | None, n_seed: int,
+                  allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(root_pos (k, 3), rot6d (k, 22, 6)) of the medoid standing window, in its seed frame.
 
     root_pos (W, N, 3), rot6d (W, N, 22, 6): training windows (world); ground_z(indices) -> the
     ground height below frame ``k - 1`` of those windows; labels (W, N) class ids and ``stand_label``
-    the id of ``stand`` (None: no such class). Candidates are the windows whose first ``k``
-    frames are all ``stand``; with fewer than ``MIN_STAND_WINDOWS`` of them, the 5% of windows
-    whose pelvis moves least over those frames.
+    the id of ``stand`` (None: no such class); allowed (W,) bool: the windows it may come from
+    (default all). Candidates are the allowed windows whose first ``k`` frames are all
+    ``stand``; with fewer than ``MIN_STAND_WINDOWS`` of them, the 5% of allowed windows whose
+    pelvis moves least over those frames.
     """
     k = n_seed
     pos, rot = root_pos[:, :k], rot6d[:, :k]
+    ok = np.ones(len(pos), bool) if allowed is None else np.asarray(allowed, bool)
     idx = np.array([], np.int64)
     if labels is not None and stand_label is not None:
-        idx = np.flatnonzero((labels[:, :k] == stand_label).all(1))
+        idx = np.flatnonzero((labels[:, :k] == stand_label).all(1) & ok)
     if len(idx) < MIN_STAND_WINDOWS:
         travel = np.linalg.norm(np.diff(pos, axis=1), axis=-1).sum(1)
-        idx = np.argsort(travel)[:max(MIN_STAND_WINDOWS, int(len(pos) * STILL_FRACTION))]
+        pool = np.flatnonzero(ok)
+        idx = pool[np.argsort(travel[pool])[:max(MIN_STAND_WINDOWS, int(len(pool) * STILL_FRACTION))]]
     if len(idx) > MAX_CANDIDATES:  # evenly spread, deterministic
         idx = idx[np.linspace(0, len(idx) - 1, MAX_CANDIDATES).round().astype(np.int64)]
     p = torch.from_numpy(np.ascontiguousarray(pos[idx], np.float32))

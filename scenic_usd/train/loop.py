@@ -224,17 +224,31 @@ def fit_normalizer(data: MotionWindows, mcfg: DenoiserConfig, chunk: int = 512) 
     return Normalizer.fit(chunks())
 
 
-def data_standing_seed(data: MotionWindows, n_seed: int) -> tuple[np.ndarray, np.ndarray]:
+def data_standing_seed(data: MotionWindows, n_seed: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The rollout's first seed: the medoid standing window of the training data
-    (``scenic_usd.model.seed.standing_seed``), the ground read from each window's patch."""
+    (``scenic_usd.model.seed.standing_seed``), the ground read from each window's patch.
+
+    The seed ships inside the model as 10 frames of raw motion, so it is taken only from
+    windows whose dataset allows commercial use and redistribution (``data.sources.DATASETS``:
+    CMU, Quaternius); on data v2 the medoid over all stand windows was a SAMP clip, whose licence
+    forbids redistributing anything derived from it. None when no such window exists (the
+    rollout then starts from the arms-down rest pose)."""
+    from scenic_usd.data.sources import DATASETS
     from scenic_usd.model.seed import standing_seed
+
+    clips = data.meta.get("clips", {})
+    free = np.array([DATASETS.get(clips.get(s, {}).get("dataset"), {}).get("commercial_use") is True
+                     for s in data.sources])
+    allowed = free[data.source_ids] if len(free) else np.zeros(len(data), bool)
+    if not allowed.any():
+        return None
 
     def ground(idx: np.ndarray) -> np.ndarray:
         b = data.batch(idx)
         return HeightPatch(b["patch"], b["patch_cell"]).sample(b["root_pos"][:, n_seed - 1, None, :2])[:, 0].numpy()
 
     stand = data.classes.index("stand") if "stand" in data.classes else None
-    return standing_seed(data.root_pos, data.rot6d, ground, data.label_ids, stand, n_seed)
+    return standing_seed(data.root_pos, data.rot6d, ground, data.label_ids, stand, n_seed, allowed=allowed)
 
 
 def travel_stats(data: MotionWindows, n_seed: int) -> tuple[float, np.ndarray]:
@@ -400,8 +414,7 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
             fps=int(train_data.meta.get("fps", 30)), reach_m=reach, schedule=schedule.to_dict(),
         )
     bundle.cfg_scale = float(tcfg.cfg_scale)
-    if bundle.stand_seed is None:  # also for runs begun before the standing seed existed
-        bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)
+    bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)  # recomputed: the rule may be newer than the run
     normalizer = normalizer.to(device)
     text_train, text_test = text_train.to(device), (text_test.to(device) if text_test is not None else None)
 
