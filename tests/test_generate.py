@@ -301,3 +301,10 @@ def test_two_writers_on_one_stage_take_turns(tiny_model, stairs, monkeypatch):
     last = [r for r, _ in runs if r.sample_layers and r.sample_layers[0].exists()]
     assert len(last) == 1  # the later run replaced the earlier, as a re-run does
     assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []
+
+
+def test_a_shot_in_a_new_folder_is_written(tiny_model, stairs, tmp_path):
+    # the writer's lock lives beside the root layer: its folder may not exist yet
+    result = generate(stairs, GenerateOptions(model=tiny_model, max_segments=1, sampler="ddim", steps=2),
+                      output=tmp_path / "new" / "deeper" / "shot.usda", text_encoder=FakeEncoder())
+    assert result.written.exists()

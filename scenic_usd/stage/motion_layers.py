@@ -65,6 +65,7 @@ def writer_lock(root_layer_path: Path, timeout_s: float | None = None) -> Iterat
         yield
         return
     path = lock_path(Path(root_layer_path))
+    path.parent.mkdir(parents=True, exist_ok=True)  # a new shot's folder may not exist yet
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         deadline = time.monotonic() + timeout_s
