@@ -25,3 +25,23 @@ def test_sample_validates(path):
 @pytest.mark.parametrize("path", STAGES, ids=lambda p: p.name)
 def test_cli_validate_exit_code(cli, path):
     assert cli("validate", path).exit_code == 0
+
+
+@pytest.mark.parametrize("path", sorted(SAMPLES.glob("*.usda")), ids=lambda p: p.name)
+def test_sample_records_no_host_path(path):
+    # issue 16: the stage names its source relative to itself (or by name) and by content hash
+    stage = open_stage(path)  # held: a prim of a collected stage expires
+    prim = stage.GetPrimAtPath("/World/Scene")
+    source = prim.GetAttribute("scenic:scene:sourceFile").Get()
+    assert source and not source.startswith("/") and ".." not in source and ":" not in source, source
+    assert len(prim.GetAttribute("scenic:scene:contentHash").Get()) == 64
+
+
+def test_a_source_outside_the_stage_folder_is_recorded_by_name(tmp_path):
+    from scenic_usd.stage.scene_writer import portable_source
+
+    src = tmp_path / "scans" / "room_0"
+    src.mkdir(parents=True)
+    assert portable_source(str(src), tmp_path / "stages" / "room.usda") == "room_0"
+    assert portable_source(str(src), tmp_path / "room.usda") == "scans/room_0"
+    assert portable_source("dataset:test[3] from pfnn", tmp_path / "x.usda") == "dataset:test[3] from pfnn"

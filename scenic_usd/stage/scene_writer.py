@@ -81,7 +81,7 @@ def write_scene_stage(data: SceneData, out_path: str | os.PathLike, options: Wri
     rotation, scale = normalise(data)
     lo, hi = _bounds(data)
     stage = create_stage(out_path)
-    scene_prim = _author_scene(stage, data, options)
+    scene_prim = _author_scene(stage, data, options, Path(out_path))
     field = build_surface(data, options.cell_m)  # on USD's copy of the geometry
     stage_scene.author_surface_arrays(scene_prim, field.to_arrays())
     n_frames = _author_reference_animations(stage, data, rotation, scale)
@@ -94,14 +94,29 @@ def write_scene_stage(data: SceneData, out_path: str | os.PathLike, options: Wri
     return save_stage(stage, out_path)
 
 
-def _author_scene(stage: Usd.Stage, data: SceneData, options: WriteOptions) -> Usd.Prim:
+def portable_source(source: str, out_path: Path) -> str:
+    """The source as the stage records it: its path relative to the stage's folder (forward
+    slashes) when it lies inside that folder, else its name alone; never a host path of the
+    converting machine (the content hash says which data it was). Descriptions that are not
+    an existing file or folder are kept as given."""
+    src = Path(source)
+    if not src.exists():
+        return str(source)
+    try:
+        rel = Path(os.path.relpath(src.resolve(), out_path.resolve().parent))
+    except ValueError:  # another drive (Windows)
+        return src.resolve().name
+    return src.resolve().name if rel.parts[:1] == ("..",) else rel.as_posix()
+
+
+def _author_scene(stage: Usd.Stage, data: SceneData, options: WriteOptions, out_path: Path) -> Usd.Prim:
     scene_prim = UsdGeom.Xform.Define(stage, SCENE).GetPrim()
     Usd.ModelAPI(scene_prim).SetKind(Kind.Tokens.component)
     stage_scene.author_scene_info(
         scene_prim,
         dataset=data.dataset,
         fmt=data.format,
-        source=str(data.source_file),
+        source=portable_source(str(data.source_file), out_path),
         content_hash=options.content_hash,
         version=f"scenic-usd {scenic_usd.__version__}, converter {CONVERTER_VERSION}",
     )
