@@ -1,5 +1,6 @@
 """Every shipped sample follows the contract and validates without errors."""
 
+import numpy as np
 import pytest
 
 from conftest import SAMPLES
@@ -45,3 +46,29 @@ def test_a_source_outside_the_stage_folder_is_recorded_by_name(tmp_path):
     assert portable_source(str(src), tmp_path / "stages" / "room.usda") == "room_0"
     assert portable_source(str(src), tmp_path / "room.usda") == "scans/room_0"
     assert portable_source("dataset:test[3] from pfnn", tmp_path / "x.usda") == "dataset:test[3] from pfnn"
+
+
+def test_vertex_normals_of_a_box_and_a_quad_fan():
+    import trimesh
+
+    from scenic_usd.stage.scene_writer import vertex_normals
+
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    n = vertex_normals(box.vertices, np.full(len(box.faces), 3), box.faces.reshape(-1))
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+    assert (np.sum(n * box.vertices, axis=1) > 0).all()  # every corner's normal points outwards
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]], float)  # + an unused vertex
+    n = vertex_normals(quad, np.array([4]), np.array([0, 1, 2, 3]))
+    assert np.allclose(n, [0, 0, 1])
+
+
+@pytest.mark.parametrize("path", sorted(SAMPLES.glob("*.usda")), ids=lambda p: p.name)
+def test_every_sample_mesh_has_normals(path):
+    from pxr import UsdGeom
+
+    stage = open_stage(path)
+    meshes = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and "Scene" in str(p.GetPath())]
+    assert meshes
+    for m in meshes:
+        normals = m.GetNormalsAttr().Get()
+        assert normals is not None and len(normals) == len(m.GetPointsAttr().Get()), m.GetPath()

@@ -94,6 +94,26 @@ def write_scene_stage(data: SceneData, out_path: str | os.PathLike, options: Wri
     return save_stage(stage, out_path)
 
 
+def vertex_normals(points: np.ndarray, face_counts: np.ndarray, face_indices: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted vertex normals of a polygon mesh (each face fanned into triangles
+    from its first vertex): the contract promises normals, and a source without them (terrains,
+    heightmaps, OBJ without vn) would otherwise render faceted or black in some hosts. A vertex
+    no face uses gets +Z."""
+    pts = np.asarray(points, np.float64)
+    counts = np.asarray(face_counts, np.int64)
+    idx = np.asarray(face_indices, np.int64)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tri_face = np.repeat(np.arange(len(counts)), counts - 2)  # face of each fan triangle
+    k = np.arange(len(tri_face)) - np.repeat(np.cumsum(counts - 2) - (counts - 2), counts - 2)  # 0..n-3 in its face
+    a, b, c = idx[start[tri_face]], idx[start[tri_face] + k + 1], idx[start[tri_face] + k + 2]
+    cross = np.cross(pts[b] - pts[a], pts[c] - pts[a])  # twice the area, along the normal
+    n = np.zeros_like(pts)
+    for v in (a, b, c):
+        np.add.at(n, v, cross)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 1e-12, n / np.maximum(length, 1e-12), [0.0, 0.0, 1.0]).astype(np.float32)
+
+
 def portable_source(source: str, out_path: Path) -> str:
     """The source as the stage records it: its path relative to the stage's folder (forward
     slashes) when it lies inside that folder, else its name alone; never a host path of the
@@ -213,9 +233,9 @@ def _author_mesh(stage: Usd.Stage, path: Sdf.Path, m: MeshPart) -> None:
     mesh.CreateOrientationAttr().Set(UsdGeom.Tokens.rightHanded)
     mesh.CreateDoubleSidedAttr().Set(False)
     mesh.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
-    if m.normals is not None:
-        mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(m.normals, np.float32)))
-        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    normals = m.normals if m.normals is not None else vertex_normals(pts, m.face_counts, m.face_indices)
+    mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, np.float32)))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     _author_color(mesh, m.colors, len(pts))
     stage_scene.author_labels(mesh.GetPrim(), m.labels)
     if m.subsets:
