@@ -366,3 +366,16 @@ def merge(*parts):
         fs.append(f + off)
         off += len(v)
     return np.concatenate(vs), np.concatenate(fs)
+
+
+def set_goals(stage_path, goals) -> Path:
+    """Replace a converted stage's goals with ``goals`` (in order) and save it."""
+    from scenic_usd.stage.contract import open_stage, save_stage
+    from scenic_usd.stage.goals import add_goal, clear_goals
+
+    stage = open_stage(stage_path)
+    clear_goals(stage)
+    for g in goals:
+        add_goal(stage, g)
+    save_stage(stage)
+    return Path(stage_path)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from fixtures_scenes import set_goals
 from scenic_usd.errors import InputError
 from scenic_usd.generate import GenerateOptions, generate
 from scenic_usd.goal import Goal
-from scenic_usd.stage.contract import open_stage, save_stage
-from scenic_usd.stage.goals import add_goal, clear_goals
+from scenic_usd.stage.contract import open_stage
 
 BOX = ((0.0, 0.0), (1.0, 1.0), 1.0)  # centre xy, size xy, height: right on the straight line
 
@@ -27,11 +27,7 @@ def _stage(cli, tmp_path, goal):
     out = tmp_path / "scene.usda"
     res = cli("convert", mesh, "--format", "mesh", "-o", out, "--start", "-3,0,0,0")
     assert res.exit_code == 0, res.output
-    stage = open_stage(out)
-    clear_goals(stage)
-    add_goal(stage, goal)
-    save_stage(stage)
-    return out
+    return set_goals(out, [goal])
 
 
 def _in_box(xy, margin=0.0):

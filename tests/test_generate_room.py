@@ -18,10 +18,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from fixtures_scenes import box, merge
+from fixtures_scenes import box, merge, set_goals
 from scenic_usd.goal import Goal
-from scenic_usd.stage.contract import open_stage, save_stage
-from scenic_usd.stage.goals import add_goal, clear_goals
+from scenic_usd.stage.contract import open_stage
 
 W, D, WALL, WALL_H = 6.0, 5.0, 0.3, 2.5  # floor x, y; wall thickness and height
 
@@ -72,12 +71,7 @@ def room(tmp_path_factory):
     res = CliRunner().invoke(cli, ["convert", str(folder / "room.ply"), "--format", "mesh", "-o", str(out),
                                    "--start", START], catch_exceptions=False)
     assert res.exit_code == 0, res.output
-    stage = open_stage(out)
-    clear_goals(stage)
-    for g in GOALS:
-        add_goal(stage, g)
-    save_stage(stage)
-    return out
+    return set_goals(out, GOALS)
 
 
 def _footprint_distance(xy: np.ndarray, lo, hi) -> np.ndarray:

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from fixtures_scenes import set_goals
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.generate import DEFAULT_MODEL, GenerateOptions, generate
 from scenic_usd.goal import Goal
 from scenic_usd.stage.character import CharacterStart
-from scenic_usd.stage.contract import open_stage, save_stage
-from scenic_usd.stage.goals import add_goal, clear_goals
+from scenic_usd.stage.contract import open_stage
 from scenic_usd.stage.surface import surface_for_stage
 
 FEET = [7, 8, 10, 11]  # ankles (heels) and feet (toes)
@@ -43,12 +43,7 @@ def _terrain_stage(cli, tmp_path, spec, start, goals):
     spec_path.write_text(json.dumps(spec))
     out = tmp_path / "t.usda"
     assert cli("convert", spec_path, "-o", out, "--start", start).exit_code == 0
-    stage = open_stage(out)
-    clear_goals(stage)
-    for g in goals:
-        add_goal(stage, g)
-    save_stage(stage)
-    return out
+    return set_goals(out, goals)
 
 
 def test_flat_ground_root_moves_to_the_goal(cli, tmp_path):

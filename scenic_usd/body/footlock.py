@@ -89,8 +89,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.ik import LEG_JOINTS, _hinge_world, _resolve_hinge, axis_angle_matrix, two_bone_ik
-from scenic_usd.body.skeleton import SMPL22
 
 __all__ = ["FOOT_HEIGHTS", "clean_contacts", "pin_feet", "cleanup_motion"]
 
@@ -100,7 +100,6 @@ FOOT_HEIGHTS = (0.070, 0.070, 0.0145, 0.0145)
 _SIDES = ("left", "right")
 _TOE = {"left": 10, "right": 11}  # the toe (SMPL "foot") joint of each side
 _COLUMNS = {"left": (0, 2), "right": (1, 3)}  # heel, toe columns of the contact array
-_FK_JOINTS = (0, 1, 2, 4, 5, 7, 8, 10, 11)  # pelvis and legs: all the clean-up reads (parents first)
 HeightFn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -120,24 +119,6 @@ def _runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     starts = np.concatenate([[0], np.flatnonzero(flags[1:] != flags[:-1]) + 1])
     lengths = np.diff(np.concatenate([starts, [t]]))
     return starts, lengths, flags[starts]
-
-
-def _fk_legs(root_pos: np.ndarray, local_rot: np.ndarray):
-    """Numpy forward kinematics of the pelvis and legs: (T, 22, 3) positions, (T, 22, 3, 3) rotations.
-
-    Only ``_FK_JOINTS`` are filled (the rest stay zero): that is all the clean-up reads, and it
-    is 9 of the 22 matrix products ``body.kinematics.forward_kinematics`` would do in torch.
-    """
-    t = len(root_pos)
-    pos = np.zeros((t, 22, 3))
-    rot = np.zeros((t, 22, 3, 3))
-    pos[:, 0] = root_pos
-    rot[:, 0] = local_rot[:, 0]
-    for j in _FK_JOINTS[1:]:
-        p = SMPL22.parents[j]
-        rot[:, j] = rot[:, p] @ local_rot[:, j]
-        pos[:, j] = pos[:, p] + rot[:, p] @ SMPL22.offsets[j]
-    return pos, rot
 
 
 def _check_motion(root_pos, local_rot, contacts):
@@ -399,7 +380,7 @@ def pin_feet(root_pos: np.ndarray, local_rot: np.ndarray, contacts: np.ndarray, 
     if len(root_pos) == 0:
         return root_pos, out
     if _fk is None:
-        _fk = _fk_legs(np.asarray(root_pos, np.float64), np.asarray(local_rot, np.float64))
+        _fk = forward_kinematics(np.asarray(root_pos, np.float64), np.asarray(local_rot, np.float64))
     pos, grot = _fk
     con = contacts > 0.5
     legs = []  # per leg with contacts: its IK inputs on the frames that change
@@ -463,7 +444,7 @@ def cleanup_motion(root_pos: np.ndarray, local_rot: np.ndarray, contacts_raw: np
     the root untouched, the legs pinned, and the (T, 4) 0/1 labels the pins used.
     """
     root_pos, local_rot, contacts_raw = _check_motion(root_pos, local_rot, contacts_raw)
-    fk = _fk_legs(np.asarray(root_pos, np.float64), np.asarray(local_rot, np.float64))
+    fk = forward_kinematics(np.asarray(root_pos, np.float64), np.asarray(local_rot, np.float64))
     feet = fk[0][:, [7, 8, 10, 11]] if evidence else None
     clean = clean_contacts(contacts_raw, min_run, on, off, feet=feet, fps=fps, height_fn=height_fn, heights=heights,
                            **label_opts)
