@@ -150,6 +150,34 @@ def test_labels_are_cut_where_the_foot_glides():
     np.testing.assert_array_equal(clean_contacts(np.ones((t, 4)), feet=feet, max_slide=None), 1.0)
 
 
+def test_a_noisy_channel_is_averaged_before_it_is_labelled():
+    """A generated contact channel jumps between ~0 and ~1 from frame to frame around a real
+    stance: thresholded as it is it toggles; averaged over 5 frames it gives the stance."""
+    rng = np.random.default_rng(0)
+    t = 90
+    truth = (np.arange(t) // 30) % 2 == 0  # stance, swing, stance: 30 frames each
+    p = np.clip(np.where(truth, 0.75, 0.2)[:, None] + rng.normal(0.0, 0.45, (t, 4)), -0.5, 1.5)
+    raw = clean_contacts(p, min_run=6)
+    smooth = clean_contacts(p, min_run=6, smooth_frames=5)
+    assert (smooth == truth[:, None]).mean() > 0.9
+    assert (smooth == truth[:, None]).mean() > (raw == truth[:, None]).mean() + 0.03
+    np.testing.assert_array_equal(clean_contacts(p, smooth_frames=1), clean_contacts(p))
+
+
+def test_support_puts_a_standing_foot_in_contact_whatever_the_channel():
+    t = 30
+    root = np.tile([0.0, 0.0, 0.9], (t, 1))
+    rot = np.broadcast_to(np.eye(3), (t, 22, 3, 3)).copy()
+    feet = forward_kinematics(root, rot)[0][:, [7, 8, 10, 11]]
+    ground = lambda pts: np.full(len(pts), float(feet[0, 2, 2] - 0.0145))  # noqa: E731 - toes on the floor
+    zero = np.zeros((t, 4))
+    assert clean_contacts(zero, feet=feet, height_fn=ground).sum() == 0
+    held = clean_contacts(zero, feet=feet, height_fn=ground, support=True)
+    assert held[:, 2:].all()  # the toes stand on the floor, still: in contact
+    lifted = lambda pts: ground(pts) - 0.2  # noqa: E731 - the same feet 20 cm above the floor
+    assert clean_contacts(zero, feet=feet, height_fn=lifted, support=True).sum() == 0
+
+
 # --------------------------------------------------------------------------- pins
 
 
@@ -189,6 +217,25 @@ def _blend_excess(root, rot, con, blend_frames):
         free = ~contact[1:] | ~contact[:-1]
         out.append(((_steps(p1[:, ja]) - _steps(p0[:, ja]))[free].max(), d))
     return out
+
+
+def test_a_pin_out_of_reach_is_released_not_dragged():
+    """The body walks off while the labels hold a foot: once the leg is straight the pin is
+    released (the foot would slide after the hip at full extension otherwise)."""
+    t = 40
+    root = np.tile([0.0, 0.0, 0.88], (t, 1))
+    root[20:, 0] += 0.03 * np.arange(1, t - 19)  # 60 cm away by the end
+    rot = np.broadcast_to(np.eye(3), (t, 22, 3, 3)).copy()
+    rot[:, 4] = rot[:, 5] = axis_angle_matrix(EY, 0.3)  # knees a little bent: the pin is in reach at first
+    rot[:, 1] = rot[:, 2] = axis_angle_matrix(EY, -0.15)
+    labels = np.ones((t, 4))
+    pos, out, clean = cleanup_motion(root, rot, labels, evidence=False, min_run=3, blend_frames=3)
+    feet = forward_kinematics(pos, out)[0][:, [7, 8, 10, 11]]
+    held = (clean[1:] > 0.5) & (clean[:-1] > 0.5)
+    assert held[:20].all() and not held[-5:].any()  # held while in reach, released after
+    assert _steps(feet[:, 0])[held[:, 0]].max() < 0.005
+    for k in range(4):
+        assert _runs(clean[:, k]).min() >= 3
 
 
 def test_blend_adds_no_jump():

@@ -105,3 +105,28 @@ def test_the_goal_term_puts_the_arrival_frame_on_the_goal():
     # the correction is spread over the frames before, not a jump at the last one
     step = (out[0, N_SEED:, 132:134].diff(dim=0)).norm(dim=-1)
     assert float(step.max()) < 2.5 * float(step.mean())
+
+
+def test_a_foot_the_labels_call_free_is_not_pulled_to_the_ground():
+    """The model's contact channel says "contact" on every frame of a body hovering 15 cm up
+    (generated channels flicker like that in swing): thresholded as it is, the contact term
+    pulls the body down; cleaned by the pipeline (a foot far above the ground is not in
+    contact), it leaves it where it is."""
+    x0 = _sunk_standing_motion(depth=-0.15)
+    frame = Frame(torch.zeros(1, 3), torch.zeros(1))
+    dec = _Decoder()
+    decode = lambda x: dec.decode(x, frame)[:3]  # noqa: E731
+    patch = HeightPatch.flat(0.0)
+    feet = body_constants()["foot_heights"]
+
+    class _Pipe:  # what ScenicPipeline.contact_labels reads
+        bundle = type("B", (), {"fps": 30})()
+
+    labels = lambda j, c: ScenicPipeline.contact_labels(_Pipe(), j, c, patch)  # noqa: E731
+    joints, _, con = decode(x0)
+    assert float(con.min()) == 1.0 and float(labels(joints, con)[:, N_SEED:].sum()) == 0.0  # the seed stands
+    raw = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED)
+    clean = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED, contact_fn=labels)
+    drop = lambda out: float((x0[0, N_SEED:, 134] - out[0, N_SEED:, 134]).mean())  # noqa: E731 - root z
+    assert drop(raw) > 0.10  # pulled almost all the way down (13.9 cm)
+    assert abs(drop(clean)) < 0.02  # 1.2 cm: the smoothness term at the junction with the seed

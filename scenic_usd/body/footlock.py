@@ -101,6 +101,7 @@ _SIDES = ("left", "right")
 _TOE = {"left": 10, "right": 11}  # the toe (SMPL "foot") joint of each side
 _COLUMNS = {"left": (0, 2), "right": (1, 3)}  # heel, toe columns of the contact array
 HeightFn = Callable[[np.ndarray], np.ndarray]
+MAX_EXTENSION = 0.999  # a pin is reached with the leg at most this straight (``ik.two_bone_ik``)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -172,27 +173,39 @@ def _drop_short_runs(state: np.ndarray, confidence: np.ndarray, min_run: int) ->
     return np.repeat(values, lengths)
 
 
-def _evidence_veto(feet, fps, height_fn, heights, max_height, max_speed) -> np.ndarray:
-    """(T, 4) bool: the foot point is too high above the ground or too fast to be in contact."""
+def _foot_ground(feet, height_fn, heights) -> np.ndarray:
+    """(T, 4) the ground below each foot point: ``height_fn``, or the clip's own estimate."""
     from scenic_usd.motion.contacts import estimate_ground
 
-    t = len(feet)
-    heights = np.asarray(heights, dtype=np.float64)
     if height_fn is None:
-        ground = np.full((t, 4), estimate_ground(feet, heights))
-    else:
-        ground = np.asarray(height_fn(feet.reshape(-1, 3)), dtype=np.float64).reshape(t, 4)
-    veto = feet[..., 2] - ground - heights > max_height
-    if t > 1 and max_speed is not None:
+        return np.full(feet.shape[:2], estimate_ground(feet, np.asarray(heights, dtype=np.float64)))
+    return np.asarray(height_fn(feet.reshape(-1, 3)), dtype=np.float64).reshape(feet.shape[:2])
+
+
+def _evidence_veto(feet, ground, fps, heights, max_height, max_speed) -> np.ndarray:
+    """(T, 4) bool: the foot point is too high above the ground or too fast to be in contact."""
+    veto = feet[..., 2] - ground - np.asarray(heights, dtype=np.float64) > max_height
+    if len(feet) > 1 and max_speed is not None:
         speed = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * (fps / 30.0)  # per frame at 30 fps
         veto |= speed > max_speed
     return veto
 
 
+def _moving_average(p: np.ndarray, frames: int) -> np.ndarray:
+    """(T, K) -> centred mean over ``frames`` (odd) frames; the edges average what they have."""
+    if frames <= 1 or len(p) < 2:
+        return p
+    h = frames // 2
+    c = np.cumsum(np.pad(p, ((1, 0), (0, 0))), axis=0)
+    lo = np.clip(np.arange(len(p)) - h, 0, len(p))
+    hi = np.clip(np.arange(len(p)) + h + 1, 0, len(p))
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
 def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off: float = 0.4,
                    feet: np.ndarray | None = None, fps: float = 30.0, height_fn: HeightFn | None = None,
                    heights=FOOT_HEIGHTS, max_height: float = 0.10, max_speed: float | None = 0.06,
-                   max_slide: float | None = 0.10) -> np.ndarray:
+                   max_slide: float | None = 0.10, smooth_frames: int = 1, support: bool = False) -> np.ndarray:
     """Stable 0/1 contact labels from a model's contact channel (method: module doc, step 1).
 
     contacts: (T, 4) probabilities or 0/1 (left heel, right heel, left toe, right toe).
@@ -203,7 +216,10 @@ def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off:
     or faster than ``max_speed`` metres per frame at 30 fps (``fps`` converts; None: no speed
     test) is not in contact, and a contact run in which the foot slides further than
     ``max_slide`` metres is cut into pieces that one pin each can hold (``_split_slides``; None:
-    never cut).
+    never cut). smooth_frames: the probabilities are first averaged over that many frames
+    (centred; 1: as given). support (with ``feet``): a point that stands where the dataset's
+    own rule (``motion.contacts.foot_contacts``: within 3 cm of its standing height, slower than
+    1.5 cm a frame) puts it in contact is in contact, whatever the channel says.
     Returns (T, 4) float64 in {0, 1}; every run >= min_run frames when T >= min_run.
     """
     p = np.asarray(contacts, dtype=np.float64)
@@ -215,12 +231,17 @@ def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off:
         raise ValueError(f"min_run must be >= 1, got {min_run}")
     if len(p) == 0:
         return np.zeros((0, 4))
-    p = np.nan_to_num(p, nan=0.0)
+    p = _moving_average(np.nan_to_num(p, nan=0.0), int(smooth_frames))
     if feet is not None:
+        from scenic_usd.motion.contacts import foot_contacts
+
         feet = np.asarray(feet, dtype=np.float64)
         if feet.shape != (len(p), 4, 3):
             raise ValueError(f"feet must be (T, 4, 3) = {(len(p), 4, 3)}, got {feet.shape}")
-        p = np.where(_evidence_veto(feet, fps, height_fn, heights, max_height, max_speed), 0.0, p)
+        ground = _foot_ground(feet, height_fn, heights)
+        if support:
+            p = np.maximum(p, foot_contacts(feet, fps, ground=ground, heights=heights))
+        p = np.where(_evidence_veto(feet, ground, fps, heights, max_height, max_speed), 0.0, p)
     state = _hysteresis(p, on, off)
     confidence = np.abs(2.0 * np.clip(p, 0.0, 1.0) - 1.0)
     out = np.stack([_drop_short_runs(state[:, k], confidence[:, k], min_run) for k in range(4)], axis=1)
@@ -355,7 +376,7 @@ def _blend_offsets(offset: np.ndarray, contact: np.ndarray, blend_frames: int) -
 
 def pin_feet(root_pos: np.ndarray, local_rot: np.ndarray, contacts: np.ndarray, height_fn: HeightFn | None = None,
              blend_frames: int = 4, anchor: str = "mean", heights=FOOT_HEIGHTS, hinge=None,
-             max_extension: float = 0.999, _fk=None) -> tuple[np.ndarray, np.ndarray]:
+             max_extension: float = MAX_EXTENSION, _fk=None) -> tuple[np.ndarray, np.ndarray]:
     """Hold each foot still while it is in contact, by two-bone IK (method: module doc, step 2).
 
     root_pos (T, 3), local_rot (T, 22, 3, 3): an SMPL22 motion (metres, Z up). contacts:
@@ -448,7 +469,63 @@ def cleanup_motion(root_pos: np.ndarray, local_rot: np.ndarray, contacts_raw: np
     feet = fk[0][:, [7, 8, 10, 11]] if evidence else None
     clean = clean_contacts(contacts_raw, min_run, on, off, feet=feet, fps=fps, height_fn=height_fn, heights=heights,
                            **label_opts)
-    root_pos, local_rot = pin_feet(root_pos, local_rot, clean, height_fn=height_fn if snap_pins else None,
-                                   blend_frames=blend_frames,
-                                   anchor=anchor, heights=heights, _fk=fk)
-    return root_pos, local_rot, clean
+    pinned = local_rot
+    for _ in range(3):  # a release moves the run's pin (its mean), which may need one more
+        _, pinned = pin_feet(root_pos, local_rot, clean, height_fn=height_fn if snap_pins else None,
+                             blend_frames=blend_frames, anchor=anchor, heights=heights, _fk=fk)
+        released = _release_out_of_reach(clean, root_pos, pinned, fk, min_run)
+        if released is clean:
+            break
+        clean = released
+    return root_pos, pinned, clean
+
+
+def _release_out_of_reach(labels: np.ndarray, root_pos, pinned_rot, fk, min_run: int, slack: float = 1e-3) -> np.ndarray:
+    """The labels with contact released where the pinned leg is stretched straight.
+
+    A pin the leg cannot reach (the body has moved on: a push-off toe held while the pelvis
+    travels forward) is clamped by the IK at full extension, and the foot then slides after it
+    by up to the overshoot (2-8 cm a frame on the stairs sample). Motion-matching foot locks
+    unlock there; here each contact run of a leg keeps its longest stretch of frames on which
+    the pinned leg is short of ``MAX_EXTENSION`` (by ``slack`` metres), and is released
+    entirely when that is shorter than ``min_run``; a released piece at the clip's edge is made
+    ``min_run`` long, and heel or toe runs left shorter than ``min_run`` are released too, so
+    the labels keep every run >= ``min_run``. Returns ``labels`` itself when nothing changes."""
+    pos, _ = forward_kinematics(np.asarray(root_pos, np.float64), np.asarray(pinned_rot, np.float64))
+    rest, _ = fk
+    t = len(labels)
+    out = labels > 0.5
+    changed = False
+    for side in _SIDES:
+        jh, jk, ja = LEG_JOINTS[side]
+        ch, ct = _COLUMNS[side]
+        reach = np.linalg.norm(rest[:, jk] - rest[:, jh], axis=-1) + np.linalg.norm(rest[:, ja] - rest[:, jk], axis=-1)
+        straight = np.linalg.norm(pos[:, ja] - pos[:, jh], axis=-1) >= MAX_EXTENSION * reach - slack
+        starts, lengths, values = _runs(out[:, ch] | out[:, ct])
+        for s0, n, v in zip(starts, lengths, values):
+            if not v or not straight[s0:s0 + n].any():
+                continue
+            changed = True
+            fs, fl, fv = _runs(~straight[s0:s0 + n])
+            ok = fl * fv
+            a = b = 0  # the kept stretch [a, b) within the run
+            if ok.max(initial=0) >= min_run:
+                i = int(np.argmax(ok))
+                a, b = fs[i], fs[i] + fl[i]
+                if s0 == 0 and 0 < a < min_run:  # a released piece at the clip's start: min_run long
+                    a = min_run
+                if s0 + n == t and 0 < n - b < min_run:
+                    b = n - min_run
+            keep = np.zeros(n, bool)
+            if b - a >= min_run:
+                keep[a:b] = True
+            out[s0:s0 + n, ch] &= keep
+            out[s0:s0 + n, ct] &= keep
+    if not changed:
+        return labels
+    for k in range(4):  # a heel or toe run cut short by a release goes too
+        starts, lengths, values = _runs(out[:, k])
+        for s0, n, v in zip(starts, lengths, values):
+            if v and n < min_run:
+                out[s0:s0 + n, k] = False
+    return out.astype(labels.dtype)

@@ -7,8 +7,9 @@ After the last denoising step, x0 is refined by gradient steps (Adam, ``steps`` 
 
 with positions in metres and one frame as the time unit:
 
-* contact: for every foot joint the model marks in contact (contact channel > 0.5, taken
-  from x0 before guidance and held fixed), its velocity between consecutive frames should be
+* contact: for every foot joint in contact (labels taken from x0 before the Adam steps and
+  held fixed: the pipeline's ``contact_fn`` cleans the model's contact channel as the
+  finished motion's labels are, ``body.footlock.clean_contacts``; else channel > 0.5), its velocity between consecutive frames should be
   zero and its height above the surface should be its standing height (heel 7 cm, toe 2 cm:
   ``foot_heights``); mean of squared velocity + squared height error over contact feet.
 * penetration: body points (joints and proxy surface points) below the surface:
@@ -149,13 +150,16 @@ def guide_x0(
     n_fixed: int = 0,
     smooth_dims: int | None = None,
     goal_fn: Callable | None = None,
+    contact_fn: Callable | None = None,
 ) -> torch.Tensor:
     """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed),
     with ``temporal_smooth`` of channels ``:smooth_dims`` before and after (none when
     ``smooth_dims`` is None); ``goal_fn`` adds the goal term (see ``guidance_losses``).
 
-    The contact labels are read once from the input x0 (``decode_fn(x0)[2] > threshold``) and
-    held fixed. Returns a new tensor (no grad).
+    The contact labels are read once from the smoothed x0 and held fixed:
+    ``contact_fn(joints, contacts) -> (B, N, 4)`` 0/1 labels from its decoded joints and contact
+    channel (the pipeline cleans them as the finished motion's are), else ``contacts >
+    threshold``. Returns a new tensor (no grad).
     """
     cfg = cfg or GuidanceConfig()
     if not cfg.enabled or cfg.steps <= 0:
@@ -163,7 +167,8 @@ def guide_x0(
     smooth = (lambda x: temporal_smooth(x, n_fixed, cfg.smooth_lambda, smooth_dims)) if smooth_dims else (lambda x: x)  # noqa: E731
     x0 = smooth(x0)
     with torch.no_grad():
-        contact = (decode_fn(x0)[2] > cfg.contact_threshold).to(x0)
+        joints, _, con = decode_fn(x0)
+        contact = (contact_fn(joints, con) if contact_fn is not None else con > cfg.contact_threshold).to(x0)
     fixed = x0[:, :n_fixed].detach()
     free = x0[:, n_fixed:].detach().clone().requires_grad_(True)
     lo = max(n_fixed - 2, 0)

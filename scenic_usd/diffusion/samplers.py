@@ -26,14 +26,21 @@ class DDPMSampler:
     def __init__(self, schedule: NoiseSchedule):
         self.schedule = schedule
         self.timesteps = list(range(schedule.num_steps - 1, -1, -1))
+        # the posterior's coefficients per step as Python numbers (the schedule's float32
+        # values): a step is then three tensor ops, not a dozen gathers and reshapes
+        cpu = lambda a: a.detach().cpu().float()  # noqa: E731
+        std = (0.5 * cpu(schedule.posterior_log_variance)).exp()
+        self._coef = [(float(a), float(b), float(c)) for a, b, c in
+                      zip(cpu(schedule.posterior_coef_x0), cpu(schedule.posterior_coef_xt), std)]
 
     def step(self, x0: torch.Tensor, i: int, x_t: torch.Tensor, generator: torch.Generator | None = None):
         t = self.timesteps[i]
-        mean, _, log_var = self.schedule.posterior(x0, x_t, torch.tensor([t]))
+        c_x0, c_xt, std = self._coef[t]
+        mean = c_x0 * x0 + c_xt * x_t
         if t == 0:
             return mean
         noise = torch.randn(x_t.shape, generator=generator, device=x_t.device, dtype=x_t.dtype)
-        return mean + (0.5 * log_var).exp() * noise
+        return mean + std * noise
 
 
 class DDIMSampler:

@@ -235,6 +235,7 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
 FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far above it
 CONTACT_MIN_RUN = 6  # frames: the shortest contact state the clean-up keeps (see ScenicPipeline.cleanup)
 CONTACT_BLEND = 6  # frames of blend in and out of a foot pin
+CONTACT_SMOOTH = 5  # frames over which the model's contact channel is averaged before it is labelled
 
 
 def foot_ground_fn(surface):
@@ -412,11 +413,16 @@ class ScenicPipeline:
         cfg_on = scale != 1.0
         drop = torch.tensor([False, True], device=dev) if cfg_on else None
         seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
+        # a frame's scene tokens depend on its own root only: the seed's are read once
+        seed_scene = scene_features(*seed_path, seg.frame, seg.patch) if self.cfg.scene_embedding else None
 
         def model_fn(x_t, t, i):
             tt = torch.full((1,), t, device=dev, dtype=torch.long)
             ab = self.schedule.alphas_cumprod[tt]
-            scene = scene_features(seg.path[0], seg.path[1], seg.frame, seg.patch) if self.cfg.scene_embedding else None
+            scene = None
+            if seed_scene is not None:
+                future = scene_features(seg.path[0][:, k:], seg.path[1][:, k:], seg.frame, seg.patch)
+                scene = torch.cat([seed_scene, future], 1)
             if cfg_on:  # conditional and unconditional in one batch of 2
                 rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
                 x0c, x0u = self.model(rep(x_t), tt.expand(2), rep(seg.seed_x), rep(seg.text), rep(scene),
@@ -455,7 +461,29 @@ class ScenicPipeline:
         dec = lambda x: self._decode_world(x, seg.frame)[:3]  # noqa: E731
         # smooth the rotation and root channels, never the contact ones
         return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
-                        smooth_dims=N_JOINTS * 6 + 3, goal_fn=goal_fn)
+                        smooth_dims=N_JOINTS * 6 + 3, goal_fn=goal_fn,
+                        contact_fn=lambda joints, con: self.contact_labels(joints, con, seg.patch))
+
+    def contact_labels(self, joints: torch.Tensor, con: torch.Tensor, patch: HeightPatch) -> torch.Tensor:
+        """(1, N, 4) 0/1 labels for the guidance's contact term: the model's contact channel
+        cleaned as the finished motion's is (``cleanup``: averaged over frames, hysteresis, no
+        run under ``CONTACT_MIN_RUN``, a foot far above the surface or fast is not in contact).
+        The raw channel flickers from frame to frame (its values at the last, nearly noiseless
+        step are largely the chain's leftover noise); thresholded as it is, it put swing feet in
+        contact on random frames, and the contact term then pulled them and the whole body
+        down: 3 cm lower, toes scraping the floor at full swing speed (DART's skate 1.4 -> 2.2 cm
+        on the flat sample)."""
+        from scenic_usd.body.footlock import clean_contacts
+
+        feet = joints[0][:, list(CONTACT_JOINTS)].double().cpu().numpy()
+
+        def ground(points):
+            xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=patch.heights.device)
+            return patch.sample(xy[None])[0].double().cpu().numpy()
+
+        labels = clean_contacts(con[0].double().cpu().numpy(), min_run=CONTACT_MIN_RUN, feet=feet,
+                                fps=float(self.bundle.fps), height_fn=ground, smooth_frames=CONTACT_SMOOTH)
+        return torch.as_tensor(labels, dtype=con.dtype, device=con.device)[None]
 
     def accept_frames(self, state: RolloutState, seg: Segment, x0: torch.Tensor, last_goal: bool,
                       cfg: RolloutConfig) -> bool:
@@ -515,7 +543,8 @@ class ScenicPipeline:
         # channel made pins engage and release every few frames (on the rough sample the feet's
         # jerk went 164 -> 446 m/s^3, the body's 119 -> 192; with 6 and 6: 159).
         pos, rot, con = cleanup_motion(pos, rot, con, height_fn=foot_ground_fn(surface), fps=float(self.bundle.fps),
-                                       snap_pins=False, min_run=CONTACT_MIN_RUN, blend_frames=CONTACT_BLEND)
+                                       snap_pins=False, min_run=CONTACT_MIN_RUN, blend_frames=CONTACT_BLEND,
+                                       smooth_frames=CONTACT_SMOOTH)
         return pos.astype(np.float32), rot.astype(np.float32), con.astype(np.float32)
 
     # ------------------------------------------------------------------ rollout

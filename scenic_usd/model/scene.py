@@ -27,6 +27,7 @@ heading) to mimic the error of x0 estimates at that step. See ``scene_features``
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -47,6 +48,12 @@ HOLE_DROP = 1.0  # a hole reads as a drop of this much below the reference
 
 def ego_offsets(n: int = EGO_N, extent: float = EGO_EXTENT, dtype=torch.float32, device=None) -> torch.Tensor:
     """(n * n, 2) (forward u, left v) sample offsets, index i * n + j (i: back to front)."""
+    return _ego_offsets(n, float(extent), dtype, None if device is None else torch.device(device)).clone()
+
+
+@functools.lru_cache(maxsize=8)
+def _ego_offsets(n: int, extent: float, dtype, device) -> torch.Tensor:
+    # cached: the sampler reads scene tokens at every denoising step
     o = ((torch.arange(n, dtype=dtype, device=device) + 0.5) / n - 0.5) * extent
     u, v = torch.meshgrid(o, o, indexing="ij")
     return torch.stack([u.reshape(-1), v.reshape(-1)], -1)
@@ -54,7 +61,7 @@ def ego_offsets(n: int = EGO_N, extent: float = EGO_EXTENT, dtype=torch.float32,
 
 def ego_points(root_xy: torch.Tensor, heading: torch.Tensor, n: int = EGO_N, extent: float = EGO_EXTENT) -> torch.Tensor:
     """(..., 2) root positions and (...) headings -> (..., n * n, 2) sample positions."""
-    off = ego_offsets(n, extent, root_xy.dtype, root_xy.device)
+    off = _ego_offsets(n, float(extent), root_xy.dtype, root_xy.device)
     c, s = torch.cos(heading)[..., None], torch.sin(heading)[..., None]
     u, v = off[:, 0], off[:, 1]
     x = root_xy[..., 0, None] + u * c - v * s
