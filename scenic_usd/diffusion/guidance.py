@@ -1,7 +1,7 @@
 """Test-time guidance of the final x0 (SCENIC section 3.4): physics and smoothness.
 
-After the last denoising step, x0 is refined by gradient steps (Adam, ``steps`` = 40 of
-``lr`` = 0.04 in normalised-feature units) on the *future* frames only, minimising
+After the last denoising step, x0 is refined by gradient steps (Adam, ``steps`` = 20 of
+``lr`` = 0.05 in normalised-feature units) on the *future* frames only, minimising
 
     loss = physics_weight (3) * (contact + penetration) + smooth_weight (50) * smoothness
 
@@ -22,6 +22,15 @@ with positions in metres and one frame as the time unit:
   (``goal_loss``), weighted by ``goal_weight`` (30). The network lands near its canonical
   goal, not on it (13.8 cm off on the test split without this term); the goal term puts the
   arrival frame on it, and the smoothness term spreads the correction over the frames before.
+
+After every Adam step a light Whittaker smoothing of the pose channels (``project_lambda`` =
+0.09, the smoother below) projects the iterate back towards smooth motion: a proximal step on
+the smoothness term, which plain gradient steps on it reach only slowly (the joint jerk needed
+40 steps to come down to 116 m/s^3; 20 steps alone left 144). With it, 20 steps do the work
+of 40 at half the cost (24 test windows + the flat, stairs and rough samples, against 40 steps:
+jerk 116 -> 106, ground truth 105; contact distance 1.38 -> 1.30 cm; penetration 5.21 -> 5.57
+cm, ground truth 5.24; skate 0.69 -> 0.77 cm, motion matching 1.04), and guidance went from a
+quarter of generation's time to an eighth.
 
 Around the Adam steps, a Whittaker-Henderson smoother (``temporal_smooth``: the minimiser of
 ||x - x0||^2 + lambda ||second differences of x||^2 over the future frames, solved exactly) runs
@@ -45,18 +54,21 @@ from typing import Callable
 
 import torch
 
+from scenic_usd.body.skeleton import FOOT_JOINTS
+
 
 @dataclass
 class GuidanceConfig:
     physics_weight: float = 3.0
     smooth_weight: float = 50.0
-    # 40 x 0.04 rather than 20 x 0.01: with the paper's weights, on a 5 x 15 cm stair the median
-    # contact-foot gap fell from 4.8-7.1 cm to 2.6-3.5 cm (3 seeds, shipped model). 50 x 0.05
-    # gave 2.0-2.4 cm but brought generation down to the 30 frames/s bar; larger rates (0.08)
-    # overshoot and make the motion jerky. Goals were reached in every setting.
-    steps: int = 40
-    lr: float = 0.04
+    # 20 x 0.05 with a smoothing projection after each step (module doc) rather than 40 x 0.04
+    # without: the same effect at half the cost. Before the projection, 40 x 0.04 had replaced
+    # 20 x 0.01: on a 5 x 15 cm stair the median contact-foot gap fell from 4.8-7.1 cm to
+    # 2.6-3.5 cm; larger rates (0.08) overshoot and make the motion jerky.
+    steps: int = 20
+    lr: float = 0.05
     smooth_lambda: float = 3.0  # Whittaker smoothing of the pose channels before and after (0: off)
+    project_lambda: float = 0.09  # the same smoothing, lighter, after every Adam step (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
     goal_weight: float = 100.0
@@ -107,7 +119,7 @@ def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: Guidan
     """The losses on x0; ``first`` = first frame included in the contact/penetration terms;
     ``goal_fn(x0)`` -> the goal term (e.g. ``goal_loss`` at the arrival frame), or None."""
     joints, points, _ = decode_fn(x0)
-    feet = joints[:, first:, [7, 8, 10, 11]]
+    feet = joints[:, first:, list(FOOT_JOINTS)]
     c = foot_contact_loss(feet, contact[:, first:], height_fn, foot_heights)
     p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
     s = smoothness_loss(joints[:, max(first - 2, 0):])
@@ -185,4 +197,8 @@ def guide_x0(
                 loss = loss + cfg.goal_weight * goal_fn(x)
             loss.backward()
             opt.step()
+            if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)
+                with torch.no_grad():
+                    free.copy_(temporal_smooth(torch.cat([fixed, free], 1), n_fixed, cfg.project_lambda,
+                                               smooth_dims)[:, n_fixed:])
     return smooth(torch.cat([fixed, free.detach()], 1))
