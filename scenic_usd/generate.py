@@ -58,6 +58,7 @@ class GenerateOptions:
     model: str | os.PathLike | None = None  # folder with model.safetensors + config.json
     body_model: str | os.PathLike | None = None  # a user's SMPL model file (.npz or .pkl)
     plan: bool = True  # walk around obstacles along a planned path (scene.planner); False: straight lines
+    keep: bool = False  # keep the samples already composed: the new ones become further variants
 
     def check(self) -> None:
         """Refuse option combinations no run can use, before any work starts."""
@@ -219,6 +220,10 @@ def generate(
     pipe = loaded.pipeline
     steps = pipe.denoising_steps(options.sampler, options.steps)  # refuses steps this model's sampler cannot take
     base_seed = start.seed if options.seed is None else options.seed
+    if write and options.keep:  # further takes continue the seeds (the written provenance says which)
+        from scenic_usd.stage.motion_layers import kept_samples
+
+        base_seed += len(kept_samples((Path(output) if output else stage_path).resolve()))
     rollout = RolloutConfig(
         sampler=options.sampler,
         steps=options.steps,
@@ -261,7 +266,7 @@ def _write(result: GenerateResult, stage_path: Path, output: Path | None, option
 def _write_locked(result: GenerateResult, stage_path: Path, output: Path | None, options: GenerateOptions,
                   root_layer: Path) -> None:
     from scenic_usd.body.proxy import default_proxy
-    from scenic_usd.stage.motion_layers import compose_samples, sample_name, samples_folder
+    from scenic_usd.stage.motion_layers import sample_facts, compose_samples, kept_samples, sample_name, samples_folder
     from scenic_usd.stage.skel_writer import MotionProvenance, SkelMotion, text_ranges, write_motion_layer
 
     samples_dir = samples_folder(root_layer)
@@ -274,9 +279,12 @@ def _write_locked(result: GenerateResult, stage_path: Path, output: Path | None,
         mesh_override = load_smpl_mesh(options.body_model)
     body = default_proxy()
     created = None
+    kept = kept_samples(root_layer) if options.keep else []  # read under the lock: another run's takes count
     try:
         digest = hashlib.sha256()
         frames = max(len(s.root_pos) for s in result.samples)  # the shot: shorter samples hold their last pose
+        for end, _ in map(sample_facts, kept):
+            frames = max(frames, int(end) + 1 if end is not None else 0)
         for i, s in enumerate(result.samples):
             prov = MotionProvenance(
                 model_id=result.model_id, model_hash=result.model_hash, seed=s.seed,
@@ -296,14 +304,16 @@ def _write_locked(result: GenerateResult, stage_path: Path, output: Path | None,
             os.replace(staging, run_dir)
             created = run_dir
         final_layers = [run_dir / f"{sample_name(i)}.usdc" for i in range(len(result.samples))]
-        written = compose_samples(stage_path, final_layers, frames, output_path=output, guide=result.route)
+        written = compose_samples(stage_path, kept + final_layers, frames, output_path=output, guide=result.route,
+                                  select=len(kept))
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         if created is not None:  # not referenced by any stage yet
             shutil.rmtree(created, ignore_errors=True)
         raise
-    for old in samples_dir.iterdir():  # earlier runs, replaced by this one
-        if old.is_dir() and old != run_dir:
+    still_used = {run_dir} | {p.parent for p in kept}
+    for old in samples_dir.iterdir():  # earlier runs that no variant holds any more
+        if old.is_dir() and old not in still_used:
             shutil.rmtree(old, ignore_errors=True)
     result.written = written
     result.sample_layers = final_layers

@@ -90,6 +90,31 @@ def test_shot_layer_leaves_input_untouched_and_rerun_replaces(tiny_model, stairs
     assert len(list(runs[0].glob("sample_*.usdc"))) == 2
 
 
+def test_keep_adds_takes_beside_the_earlier_ones(tiny_model, stairs, tmp_path):
+    """Animators compare takes: --keep leaves the earlier samples selectable and adds the new ones
+    after them (their seeds continue), selected; without it a re-run replaces them."""
+    shot = tmp_path / "shot.usda"
+    opts = GenerateOptions(model=tiny_model, max_segments=1, sampler="ddim", steps=2, seed=5)
+    first = generate(stairs, opts, output=shot, text_encoder=FakeEncoder())
+    opts.keep, opts.samples = True, 2
+    second = generate(stairs, opts, output=shot, text_encoder=FakeEncoder())
+    assert [s.seed for s in second.samples] == [6, 7]
+    stage = Usd.Stage.Open(str(shot))
+    vset = stage.GetPrimAtPath("/World/Character").GetVariantSets().GetVariantSet(MOTION_VARIANT_SET)
+    assert vset.GetVariantNames() == ["sample_000", "sample_001", "sample_002"]
+    assert vset.GetVariantSelection() == "sample_001"  # the first new take
+    assert first.sample_layers[0].is_file()  # the kept take's payload is still there
+    for name in vset.GetVariantNames():
+        vset.SetVariantSelection(name)
+        assert stage.GetPrimAtPath("/World/Character/Motion/Animation")
+    assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []
+    opts.keep, opts.samples = False, 1
+    generate(stairs, opts, output=shot, text_encoder=FakeEncoder())
+    stage = Usd.Stage.Open(str(shot))
+    vset = stage.GetPrimAtPath("/World/Character").GetVariantSets().GetVariantSet(MOTION_VARIANT_SET)
+    assert vset.GetVariantNames() == ["sample_000"] and len(list((tmp_path / "shot.motion").iterdir())) == 1
+
+
 def test_same_seed_same_layer(tiny_model, stairs, tmp_path):
     opts = GenerateOptions(model=tiny_model, max_segments=1, sampler="ddim", steps=2, seed=3)
     a = generate(stairs, opts, output=tmp_path / "a.usda", text_encoder=FakeEncoder())

@@ -26,15 +26,19 @@ from scenic_usd.generate import GenerateOptions, generate
 @click.option("--body-model", default=None, help="Your SMPL model file (.npz or .pkl) for a real skinned mesh.")
 @click.option("--plan/--no-plan", default=True, show_default=True,
               help="Walk around furniture and walls along a planned path; --no-plan aims straight at each goal.")
+@click.option("--keep", is_flag=True,
+              help="Keep the samples already on the stage: the new ones become further variants (their seeds "
+                   "continue after the kept ones), so earlier takes stay selectable.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, text_guidance, max_segments, model,
-                 body_model, plan, as_json):
+                 body_model, plan, keep, as_json):
     """Generate motion toward the stage's goals and write it back as UsdSkel layers.
 
     \b
     Example:
       scenic-usd generate samples/stairs.usda -o shot.usda --samples 3 --seed 7
       scenic-usd generate room.usda --sampler ddim --steps 20
+      scenic-usd generate shot.usda --keep --samples 2   # two more takes beside the earlier ones
     """
     import os
 
@@ -47,7 +51,7 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
 
     options = GenerateOptions(samples=samples, seed=seed, sampler=sampler, steps=steps, guidance=guidance,
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
-                              body_model=body_model, plan=plan)
+                              body_model=body_model, plan=plan, keep=keep)
     options.check()
     # The bar counts denoising steps (the model's sampler says how many per segment: the first
     # event sets the total); the total assumes every sample runs all segments, so the ETA is an

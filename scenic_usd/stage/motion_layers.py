@@ -8,7 +8,8 @@ Two modes (schemas/README.md):
 
 Sample layers live beside the root layer in ``<root stem>.motion/<run id>/sample_NNN.usdc``
 (the run id is a hash of the layers' bytes). Re-running replaces the variant set and
-removes the earlier runs' folders.
+removes the earlier runs' folders; with ``keep`` (``generate --keep``) the earlier samples stay
+variants (``kept_samples``) and the new ones are added after them, so takes can be compared.
 
 The character becomes a model (kind ``component``) with an ``extentsHint`` in the root layer,
 the union of the samples' own hints, and each variant records where its sample's motion ends
@@ -108,7 +109,7 @@ def _author_guide_curve(layer: Sdf.Layer, path: Sdf.Path, points: np.ndarray) ->
     spec.attributes["primvars:displayColor"].SetInfo("interpolation", "constant")
 
 
-def _sample_facts(sample: Path) -> tuple[float | None, np.ndarray | None]:
+def sample_facts(sample: Path) -> tuple[float | None, np.ndarray | None]:
     """(the sample's own last frame, its (2, 3) extentsHint) from the sample layer's character
     prim, read with Sdf (no stage, no payload loads); None where the layer does not say."""
     layer = Sdf.Layer.FindOrOpen(str(sample))
@@ -123,6 +124,24 @@ def _sample_facts(sample: Path) -> tuple[float | None, np.ndarray | None]:
     if hint is not None and hint.default is not None and len(hint.default) >= 2:
         bound = np.array(hint.default, dtype=np.float64)[:2]
     return (float(end) if end is not None else None), bound
+
+
+def kept_samples(root_layer_path: Path, character_path: Sdf.Path = CHARACTER) -> list[Path]:
+    """The sample layers the root layer's ``motionSample`` variants hold, in variant order
+    (absolute paths; read with Sdf, no stage). Empty when the layer or the set does not exist;
+    a variant whose layer is gone is left out."""
+    path = Path(root_layer_path)
+    layer = Sdf.Layer.FindOrOpen(str(path)) if path.is_file() else None
+    spec = layer.GetPrimAtPath(character_path) if layer is not None else None
+    if spec is None or MOTION_VARIANT_SET not in spec.variantSets:
+        return []
+    out = []
+    for variant in sorted(spec.variantSets[MOTION_VARIANT_SET].variants.values(), key=lambda v: v.name):
+        for payload in variant.primSpec.payloadList.explicitItems:
+            sample = (path.parent / payload.assetPath).resolve()
+            if sample.is_file():
+                out.append(sample)
+    return out
 
 
 def _author_extents_hint(layer: Sdf.Layer, spec: Sdf.PrimSpec, bounds: list[np.ndarray]) -> None:
@@ -146,13 +165,15 @@ def compose_samples(
     output_path: Path | None = None,
     character_path: Sdf.Path = CHARACTER,
     guide=None,
+    select: int = 0,
 ) -> Path:
     """Author the variant set into the input's root layer (``output_path`` None) or into a new
     shot layer that sublayers the input. Returns the path of the layer written.
 
     guide: (N, 3) points of the planned path (stage axes and units), authored beside the
     variant set as ``<character>/PlannedPath``, a linear ``BasisCurves`` of purpose guide that
-    ignores the character's transform (``!resetXformStack!``), so any viewer shows the route."""
+    ignores the character's transform (``!resetXformStack!``), so any viewer shows the route.
+    select: the index of the sample the variant selection starts on."""
     input_stage_path = Path(input_stage_path).resolve()
     target = Path(output_path).resolve() if output_path else input_stage_path
     if output_path:
@@ -177,14 +198,14 @@ def compose_samples(
         variant = Sdf.VariantSpec(vset, sample_name(i))
         rel = os.path.relpath(Path(sample).resolve(), target.parent)
         variant.primSpec.payloadList.explicitItems = [Sdf.Payload(rel, CHARACTER_ROOT)]
-        end, bound = _sample_facts(Path(sample))
+        end, bound = sample_facts(Path(sample))
         if end is not None:
             variant.primSpec.SetInfo("customData", {"scenic_usd": {"motionEndTimeCode": end}})
         if bound is not None:
             bounds.append(bound)
     spec.variantSetNameList.explicitItems = [MOTION_VARIANT_SET]
     _author_extents_hint(layer, spec, bounds)
-    spec.variantSelections[MOTION_VARIANT_SET] = sample_name(0)
+    spec.variantSelections[MOTION_VARIANT_SET] = sample_name(min(max(select, 0), max(len(sample_layers) - 1, 0)))
     path_spec = character_path.AppendChild(PLANNED_PATH)
     if layer.GetPrimAtPath(path_spec):  # an earlier run's route (PrimSpec has no RemoveNameChild in Python)
         edit = Sdf.BatchNamespaceEdit()
