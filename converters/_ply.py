@@ -54,6 +54,7 @@ import numpy as np
 
 from scenic_usd.errors import InputError
 
+
 __all__ = [
     "PlyProperty",
     "PlyElementHeader",
@@ -1171,36 +1172,3 @@ def _check_faces(where: str, counts: np.ndarray, flat: np.ndarray, n_vertices: i
         bad = np.flatnonzero((flat < 0) | (flat >= n_vertices))[0]
         face = int(np.searchsorted(np.cumsum(counts, dtype=np.int64), bad, side="right"))
         raise InputError(where, f"face {face} refers to vertex {int(flat[bad])}, but there are only {n_vertices} vertices (index out of range)")
-
-
-# ----------------------------------------------------------------------------- helpers for converters
-
-
-def safe_name(name: str, fallback: str = "part") -> str:
-    """``name`` as an identifier ([A-Za-z0-9_], not starting with a digit): a valid prim name."""
-    out = "".join(c if (c.isascii() and (c.isalnum() or c == "_")) else "_" for c in str(name))
-    out = out.strip("_") or fallback
-    if out[0].isdigit():
-        out = "_" + out
-    return out
-
-
-def mesh_part(ply: PlyMesh, name: str):
-    """A ``MeshPart`` with the PLY's points, faces, normals and colours (no labels)."""
-    from scenic_usd.converters.base import MeshPart
-
-    return MeshPart(
-        name=name,
-        points=ply.points,
-        face_counts=ply.face_counts,
-        face_indices=ply.face_indices,
-        normals=ply.normals,
-        colors=ply.colors,
-    )
-
-
-def point_cloud(ply: PlyMesh, name: str, width: float = 0.02):
-    """A ``PointCloud`` with the PLY's points and colours."""
-    from scenic_usd.converters.base import PointCloud
-
-    return PointCloud(name=name, points=ply.points, colors=ply.colors, width=width)

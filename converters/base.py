@@ -19,13 +19,17 @@ import os
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
 from scenic_usd.io.hashing import update_with_file
+from scenic_usd.stage.prims import child_name
+
+if TYPE_CHECKING:
+    from scenic_usd.converters._ply import PlyMesh
 
 CONVERTER_VERSION = "1"
 
@@ -170,13 +174,29 @@ class Converter(ABC):
     def load(self, source: Path) -> SceneData:
         """The format's reader itself; ``read`` turns I/O errors into ``InputError``."""
 
+    def input_files(self, source: Path) -> list[Path]:
+        """The files ``load`` reads for ``source`` with this config: what ``cache_key`` hashes.
+
+        The default is the file itself, or every file under a folder. A converter that reads
+        only some of a folder's files (a Replica scene leaves its ``textures/`` alone) lists just
+        those, so that a change to a file it never reads does not invalidate its conversions. The
+        list must hold every file ``load`` would read (a missing optional file is simply left
+        out), else a change to one left out would not be noticed. It must not raise for a source
+        ``load`` rejects: it lists what exists and ``read`` reports the problem.
+        """
+        return _files_of(Path(source))
+
     def cache_key(self, source: Path) -> str:
-        """Hash of the input bytes, the config and the converter version (for skipping work)."""
+        """Hash of the input bytes (``input_files``), the config and the converter version (for
+        skipping work). Each file counts with its path relative to the source folder (for a
+        file source: to the folder holding it), in sorted path order."""
+        source = Path(source)
+        base = source if source.is_dir() else source.parent
         h = hashlib.sha256()
         h.update(f"{self.name}:{CONVERTER_VERSION}:".encode())
         h.update(json.dumps(asdict(self.config), sort_keys=True, default=str).encode())
-        for f in _files_of(source):
-            h.update(os.fsencode(f.relative_to(source) if source.is_dir() else f.name))
+        for f in sorted(set(map(Path, self.input_files(source)))):
+            h.update(os.fsencode(os.path.relpath(f, base)))
             update_with_file(h, f)
         return h.hexdigest()
 
@@ -185,3 +205,26 @@ def _files_of(source: Path) -> list[Path]:
     if source.is_dir():
         return sorted(p for p in source.rglob("*") if p.is_file())
     return [source]
+
+
+# ----------------------------------------------------------------------------- helpers for converters
+
+
+safe_name = child_name  # the stage's one naming rule (``stage.prims.child_name``), by its converter name
+
+
+def mesh_part(ply: PlyMesh, name: str) -> MeshPart:
+    """A ``MeshPart`` with the PLY's points, faces, normals and colours (no labels)."""
+    return MeshPart(
+        name=name,
+        points=ply.points,
+        face_counts=ply.face_counts,
+        face_indices=ply.face_indices,
+        normals=ply.normals,
+        colors=ply.colors,
+    )
+
+
+def point_cloud(ply: PlyMesh, name: str, width: float = 0.02) -> PointCloud:
+    """A ``PointCloud`` with the PLY's points and colours."""
+    return PointCloud(name=name, points=ply.points, colors=ply.colors, width=width)

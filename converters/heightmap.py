@@ -44,7 +44,6 @@ from __future__ import annotations
 import math
 import struct
 import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -383,102 +382,24 @@ def _png_header(source: Path):
 
 
 def read_png_gray(source: Path) -> np.ndarray:
-    """A grayscale PNG as a 2D uint8/uint16 array (PIL when importable, else a built-in decoder)."""
+    """A grayscale PNG as a 2D array: uint16 for 16-bit images, uint8 for 8-bit ones (Pillow decodes it)."""
+    from PIL import Image
+
     info = _png_header(source)
     if info is None:
         raise InputError(source, "not a PNG file")
     if info[2] != 0:
         raise InputError(source, f"expected a grayscale PNG (colour type 0), got colour type {info[2]}")
     try:
-        from PIL import Image
-    except ImportError:
-        Image = None
-    if Image is not None:
-        try:
-            with Image.open(source) as im:
-                a = np.array(im)
-        except Exception as exc:  # PIL raises many types for broken files
-            raise InputError(source, f"cannot decode PNG: {exc}") from None
-        if a.ndim != 2:
-            raise InputError(source, f"expected a single-channel PNG, got shape {a.shape}")
-        if info[3] == 16:
-            a = a.astype(np.uint16)
-        elif info[3] == 8:
-            a = a.astype(np.uint8)
-        return a
-    return decode_png_gray(Path(source).read_bytes(), source)
-
-
-def decode_png_gray(data: bytes, where="PNG") -> np.ndarray:
-    """Minimal decoder: non-interlaced grayscale PNG, 8 or 16 bits → 2D uint8/uint16 array."""
-    if data[:8] != PNG_SIGNATURE:
-        raise InputError(where, "not a PNG file")
-    pos = 8
-    ihdr = None
-    idat = []
-    while pos + 8 <= len(data):
-        (length,) = struct.unpack(">I", data[pos : pos + 4])
-        ctype = data[pos + 4 : pos + 8]
-        body = data[pos + 8 : pos + 8 + length]
-        if len(body) != length:
-            raise InputError(where, "truncated PNG chunk")
-        if ctype == b"IHDR":
-            ihdr = struct.unpack(">IIBBBBB", body)
-        elif ctype == b"IDAT":
-            idat.append(body)
-        elif ctype == b"IEND":
-            break
-        pos += 12 + length
-    if ihdr is None or not idat:
-        raise InputError(where, "PNG without IHDR or image data")
-    w, h, depth, colour, _comp, _filt, interlace = ihdr
-    if colour != 0 or depth not in (8, 16):
-        raise InputError(where, f"only 8/16-bit grayscale PNG is supported, got colour type {colour}, depth {depth}")
-    if interlace:
-        raise InputError(where, "interlaced PNG is not supported")
-    try:
-        raw = zlib.decompress(b"".join(idat))
-    except zlib.error as exc:
-        raise InputError(where, f"corrupt PNG data: {exc}") from None
-    bpp = depth // 8
-    stride = w * bpp
-    if len(raw) < h * (stride + 1):
-        raise InputError(where, "PNG image data too short")
-    rows = np.frombuffer(raw, dtype=np.uint8, count=h * (stride + 1)).reshape(h, stride + 1)
-    out = np.zeros((h, stride), dtype=np.uint8)
-    prior = np.zeros(stride, dtype=np.int32)
-    for y in range(h):
-        ftype = int(rows[y, 0])
-        line = rows[y, 1:].astype(np.int32)
-        if ftype == 0:
-            cur = line
-        elif ftype == 1:  # Sub: running sum per byte lane, mod 256
-            cur = line.copy()
-            for lane in range(bpp):
-                cur[lane::bpp] = np.cumsum(line[lane::bpp]) & 0xFF
-        elif ftype == 2:  # Up
-            cur = (line + prior) & 0xFF
-        elif ftype in (3, 4):  # Average, Paeth: sequential along the row
-            cur = np.zeros(stride, dtype=np.int32)
-            lst = line.tolist()
-            up = prior.tolist()
-            c = [0] * stride
-            for i in range(stride):
-                left = c[i - bpp] if i >= bpp else 0
-                if ftype == 3:
-                    c[i] = (lst[i] + ((left + up[i]) >> 1)) & 0xFF
-                else:
-                    ul = up[i - bpp] if i >= bpp else 0
-                    p = left + up[i] - ul
-                    pa, pb, pc = abs(p - left), abs(p - up[i]), abs(p - ul)
-                    pr = left if (pa <= pb and pa <= pc) else (up[i] if pb <= pc else ul)
-                    c[i] = (lst[i] + pr) & 0xFF
-            cur = np.array(c, dtype=np.int32)
-        else:
-            raise InputError(where, f"bad PNG filter type {ftype} on row {y}")
-        out[y] = cur
-        prior = cur
-    if depth == 16:
-        pair = out.reshape(h, w, 2).astype(np.uint16)
-        return (pair[..., 0] << np.uint16(8)) | pair[..., 1]
-    return out.reshape(h, w)
+        with Image.open(source) as im:
+            a = np.array(im)
+    except Exception as exc:  # Pillow raises many types for broken files
+        raise InputError(source, f"cannot decode PNG: {exc}") from None
+    if a.ndim != 2:
+        raise InputError(source, f"expected a single-channel PNG, got shape {a.shape}")
+    # Pillow's mode for 16-bit grey has been "I" (int32) and is now "I;16": fix the dtype either way.
+    if info[3] == 16:
+        a = a.astype(np.uint16)
+    elif info[3] == 8:
+        a = a.astype(np.uint8)
+    return a

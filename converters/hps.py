@@ -32,8 +32,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from scenic_usd.converters._ply import point_cloud, read_ply_mesh, safe_name
-from scenic_usd.converters.base import Converter, ConverterConfig, ReferenceMotion, SceneData
+from scenic_usd.converters._ply import read_ply_mesh
+from scenic_usd.converters.base import Converter, ConverterConfig, ReferenceMotion, SceneData, point_cloud, safe_name
 from scenic_usd.converters.mesh import axis_vector
 from scenic_usd.errors import InputError
 from scenic_usd.io.archive import find_member, find_members, member_where, open_member, open_zip
@@ -85,27 +85,29 @@ class HPSConverter(Converter):
             return bool(_scene_zips(source))
         return False
 
+    def input_files(self, source: Path) -> list[Path]:
+        """The scene zip and, with ``motions``, the motion pickles beside it and the subject
+        ``<SUB>.json`` each of them takes its betas from."""
+        cfg: HPSConfig = self.config  # type: ignore[assignment]
+        try:
+            zip_path, folder, strict = _locate(Path(source), cfg.scene)
+        except InputError:
+            return []  # load reports it
+        files = [zip_path]
+        if cfg.motions:
+            search = _search_dirs(folder, strict)
+            for pkl in _motion_pickles(folder, scene_name_of(zip_path), strict):
+                betas = _betas_file(pkl, [pkl.parent, *search])
+                files += [pkl] + ([betas] if betas is not None else [])
+        return files
+
     def load(self, source: Path) -> SceneData:
         source = Path(source)
         cfg: HPSConfig = self.config  # type: ignore[assignment]
         up = axis_vector(cfg.up_axis)
         if not math.isfinite(float(cfg.fps)) or cfg.fps <= 0:
             raise InputError("fps", f"must be a positive frame rate, got {cfg.fps!r}")
-        if source.is_dir():
-            zips = _scene_zips(source)
-            if cfg.scene:
-                zips = [z for z in zips if scene_name_of(z) == cfg.scene or z.stem == cfg.scene]
-            if not zips:
-                raise InputError(source, "no HPS scene archive here (a <Scene>-pc.zip holding pointcloud.ply)"
-                                 + (f" named {cfg.scene}" if cfg.scene else ""))
-            if len(zips) > 1:
-                names = ", ".join(scene_name_of(z) for z in zips)
-                raise InputError(source, f"holds {len(zips)} HPS scenes ({names}); choose one with the 'scene' option")
-            zip_path, folder, strict = zips[0], source, False
-        elif source.is_file():
-            zip_path, folder, strict = source, source.parent, True
-        else:
-            raise InputError(source, "not found")
+        zip_path, folder, strict = _locate(source, cfg.scene)
         scene = scene_name_of(zip_path)
 
         with open_zip(zip_path) as zf:
@@ -115,10 +117,34 @@ class HPSConverter(Converter):
         data = SceneData(dataset="hps", format="pointcloud-zip", source_file=str(source),
                          meters_per_unit=1.0, up=up, clouds=[point_cloud(ply, safe_name(scene, "scene"))])
         if cfg.motions:
-            search = [folder] if strict else [folder, *_subdirs(folder)]
+            search = _search_dirs(folder, strict)
             for pkl in _motion_pickles(folder, scene, strict):
                 data.motions.append(read_hps_motion(pkl, cfg.fps, cfg.trust_pickle, [pkl.parent, *search]))
         return data
+
+
+def _locate(source: Path, scene: str) -> tuple[Path, Path, bool]:
+    """(scene zip, folder of its motions, strict) for a zip or a folder source: strict (a zip
+    source) reads only the pickles beside it named after its scene."""
+    if source.is_dir():
+        zips = _scene_zips(source)
+        if scene:
+            zips = [z for z in zips if scene_name_of(z) == scene or z.stem == scene]
+        if not zips:
+            raise InputError(source, "no HPS scene archive here (a <Scene>-pc.zip holding pointcloud.ply)"
+                             + (f" named {scene}" if scene else ""))
+        if len(zips) > 1:
+            names = ", ".join(scene_name_of(z) for z in zips)
+            raise InputError(source, f"holds {len(zips)} HPS scenes ({names}); choose one with the 'scene' option")
+        return zips[0], source, False
+    if source.is_file():
+        return source, source.parent, True
+    raise InputError(source, "not found")
+
+
+def _search_dirs(folder: Path, strict: bool) -> list[Path]:
+    """Where subject jsons are looked for (after the pickle's own folder)."""
+    return [folder] if strict else [folder, *_subdirs(folder)]
 
 
 def _subdirs(folder: Path) -> list[Path]:
@@ -160,12 +186,19 @@ def read_hps_motion(path: Path, fps: float = 30.0, trust: bool = False, search: 
         raise InputError(path, f"'poses' has {len(poses)} frames but 'transes' has {len(trans)}")
     arrays = {"poses": poses, "trans": trans}
     subject = path.stem.split("_")[0]
-    betas_file = next((d / f"{subject}.json" for d in (search or [path.parent]) if (d / f"{subject}.json").is_file()), None)
+    betas_file = _betas_file(path, search)
     if betas_file is None:
         warnings.warn(f"{path}: no {subject}.json with the subject's betas found; the motion has no body shape", stacklevel=2)
     else:
         arrays["betas"] = _read_betas(betas_file)
     return ReferenceMotion(name=safe_name(path.stem, "motion"), fps=float(fps), arrays=arrays)
+
+
+def _betas_file(pickle_path: Path, search: list[Path] | None = None) -> Path | None:
+    """The first ``<SUB>.json`` (SUB: the pickle name's first ``_`` field) in ``search``."""
+    subject = pickle_path.stem.split("_")[0]
+    return next((d / f"{subject}.json" for d in (search or [pickle_path.parent]) if (d / f"{subject}.json").is_file()),
+                None)
 
 
 def _read_betas(path: Path) -> np.ndarray:

@@ -47,7 +47,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from scenic_usd.converters._ply import point_cloud, read_ply_mesh, safe_name
+from scenic_usd.converters._ply import read_ply_mesh
+from scenic_usd.converters.base import point_cloud, safe_name
 from scenic_usd.converters.base import Converter, ConverterConfig, PointCloud, ReferenceMotion, SceneData, TextAnnotation
 from scenic_usd.converters.mesh import axis_vector
 from scenic_usd.errors import InputError
@@ -106,6 +107,14 @@ class LaserHumanConverter(Converter):
         source = Path(source)
         return source.is_dir() and _find_pickle(source) is not None
 
+    def input_files(self, source: Path) -> list[Path]:
+        """Every file of the folder but the per-frame LiDAR under pc_img_folder/, which is read
+        only with ``lidar_frames`` > 0 (thousands of files a sequence)."""
+        files = super().input_files(source)
+        if self.config.lidar_frames and self.config.lidar_frames > 0:  # type: ignore[attr-defined]
+            return files
+        return [f for f in files if "pc_img_folder" not in Path(f).parts]
+
     def load(self, source: Path) -> SceneData:
         source = Path(source)
         cfg: LaserHumanConfig = self.config  # type: ignore[assignment]
@@ -153,12 +162,8 @@ class LaserHumanConverter(Converter):
 
         used: set[str] = set()
         for rec in chosen:
-            base = safe_name(rec["name"], "motion")
-            name = base if base not in used else safe_name(f"{base}_{rec['index']}", "motion")
-            k = 2
-            while name in used:
-                name, k = f"{base}_{k}", k + 1
-            used.add(name)
+            base = safe_name(rec["name"], "motion")  # a repeated name prefers its sequence index
+            name = safe_name(base if base not in used else f"{base}_{rec['index']}", "motion", used=used)
             people = [(name, rec["smpl_op"])] + [(f"{name}_{key}", arr) for key, arr in rec["others"]]
             for mname, op in people:
                 out.motions.append(ReferenceMotion(

@@ -41,8 +41,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from scenic_usd.converters._ply import mesh_part, read_ply_mesh, safe_name
-from scenic_usd.converters.base import Converter, ConverterConfig, LabelledFaces, MeshPart, SceneData
+from scenic_usd.converters._ply import read_ply_mesh
+from scenic_usd.converters.base import Converter, ConverterConfig, LabelledFaces, MeshPart, SceneData, mesh_part, safe_name
 from scenic_usd.converters.replica import group_faces
 from scenic_usd.errors import InputError
 
@@ -227,16 +227,42 @@ class MatterportConverter(Converter):
         rd = source / "region_segmentations"
         return rd.is_dir() and any(rd.glob("region*.ply"))
 
+    def input_files(self, source: Path) -> list[Path]:
+        """The chosen houses' ``.house`` files and their house mesh or (``regions``, or no house
+        mesh) region meshes with their ``fsegs``/``semseg`` files; the release's other downloads
+        (images, panoramas, camera poses) are not read."""
+        source = Path(source)
+        if not source.exists():
+            return []
+        houses = self._houses(source)
+        if not houses:
+            rd = _region_only(source)
+            return _region_files(rd) if rd is not None else []
+        files: list[Path] = []
+        for hf in houses:
+            if hf.house is None:
+                continue  # load stops here: nothing of this house is read
+            files.append(hf.house)
+            if self.config.regions or hf.ply is None:  # type: ignore[attr-defined]
+                files += _region_files(hf.region_dir) if hf.region_dir is not None else []
+            else:
+                files.append(hf.ply)
+        return files
+
+    def _houses(self, source: Path) -> list[_HouseFiles]:
+        houses = _find_houses(source)
+        if self.config.house:  # type: ignore[attr-defined]
+            houses = [h for h in houses if h.house_id == self.config.house]  # type: ignore[attr-defined]
+        return houses
+
     def load(self, source: Path) -> SceneData:
         source = Path(source)
         cfg: MatterportConfig = self.config  # type: ignore[assignment]
         if not source.exists():
             raise InputError(source, "not found")
-        houses = _find_houses(source)
-        if cfg.house:
-            houses = [h for h in houses if h.house_id == cfg.house]
-            if not houses:
-                raise InputError(source, f"no house '{cfg.house}' here")
+        houses = self._houses(source)
+        if cfg.house and not houses:
+            raise InputError(source, f"no house '{cfg.house}' here")
         meshes: list[MeshPart] = []
         if not houses:
             rd = _region_only(source)
@@ -328,14 +354,32 @@ def _read_json(path: Path, key: str) -> list:
     return data[key]
 
 
+def _region_plys(region_dir: Path) -> list[tuple[int, Path]]:
+    """(index, path) of the region meshes ``regionN.ply``, by index."""
+    found = [(int(m.group(1)), p) for p in region_dir.glob("region*.ply") if (m := _REGION_RE.match(p.name))]
+    return sorted(found, key=lambda ip: ip[0])
+
+
+def _region_labels(ply_path: Path, idx: int) -> tuple[Path, Path] | None:
+    """``regionN.fsegs.json`` and ``regionN.semseg.json`` when both are there (else none is read)."""
+    fsegs = ply_path.with_name(f"region{idx}.fsegs.json")
+    semseg = ply_path.with_name(f"region{idx}.semseg.json")
+    return (fsegs, semseg) if fsegs.is_file() and semseg.is_file() else None
+
+
+def _region_files(region_dir: Path) -> list[Path]:
+    """Every file ``_region_meshes`` reads in ``region_dir``."""
+    files = []
+    for idx, ply_path in _region_plys(region_dir):
+        files += [ply_path, *(_region_labels(ply_path, idx) or ())]
+    return files
+
+
 def _region_meshes(region_dir: Path, house: House | None, house_id: str) -> list[MeshPart]:
     prefix = safe_name(house_id, "house")
-    plys = sorted((p for p in region_dir.glob("region*.ply") if _REGION_RE.match(p.name)),
-                  key=lambda p: int(_REGION_RE.match(p.name).group(1)))
     regions = {r.index: r for r in house.regions} if house is not None else {}
     parts = []
-    for ply_path in plys:
-        idx = int(_REGION_RE.match(ply_path.name).group(1))
+    for idx, ply_path in _region_plys(region_dir):
         ply = read_ply_mesh(ply_path, faces="required")
         part = mesh_part(ply, f"{prefix}_region{idx}")
         part.labels = {"house": [house_id]} if house_id else {}
@@ -343,10 +387,9 @@ def _region_meshes(region_dir: Path, house: House | None, house_id: str) -> list
             part.labels["region"] = [regions[idx].name]
         cats = ply.face_props.get("category_id")
         table = _category_lookup(house, cats, ply_path) if cats is not None and cats.dtype.kind in "iu" else {}
-        fsegs = ply_path.with_name(f"region{idx}.fsegs.json")
-        semseg = ply_path.with_name(f"region{idx}.semseg.json")
-        if fsegs.is_file() and semseg.is_file():
-            part.subsets = _object_subsets(ply_path, ply.n_faces, fsegs, semseg, cats, table)
+        labels = _region_labels(ply_path, idx)
+        if labels is not None:
+            part.subsets = _object_subsets(ply_path, ply.n_faces, *labels, cats, table)
         elif cats is not None and cats.dtype.kind in "iu":
             part.subsets = _category_subsets(cats, table)
         parts.append(part)

@@ -24,8 +24,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from scenic_usd.converters._ply import mesh_part, point_cloud, read_ply_mesh, safe_name
-from scenic_usd.converters.base import Converter, ConverterConfig, MeshPart, PointCloud, SceneData
+from scenic_usd.converters._ply import read_ply_mesh
+from scenic_usd.converters.base import Converter, ConverterConfig, MeshPart, PointCloud, SceneData, mesh_part, point_cloud, safe_name
 from scenic_usd.errors import InputError
 
 __all__ = ["MeshConfig", "MeshConverter", "axis_vector", "check_meters_per_unit", "MESH_EXTENSIONS"]
@@ -137,12 +137,7 @@ def _read_with_trimesh(source: Path) -> tuple[list[MeshPart], list[PointCloud]]:
         if geom is None:
             continue
         base = source.stem if len(nodes) == 1 else str(node)
-        name = safe_name(base, "part")
-        k = 1
-        while name in used:
-            k += 1
-            name = f"{safe_name(base, 'part')}_{k}"
-        used.add(name)
+        name = safe_name(base, "part", used=used)
         T = np.asarray(transform, dtype=np.float64)
         R, t = T[:3, :3], T[:3, 3]
         if isinstance(geom, trimesh.Trimesh):

@@ -33,8 +33,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from scenic_usd.converters._ply import PlyMesh, mesh_part, read_ply_header, read_ply_mesh, safe_name
-from scenic_usd.converters.base import Converter, ConverterConfig, LabelledFaces, MeshPart, SceneData
+from scenic_usd.converters._ply import PlyMesh, read_ply_header, read_ply_mesh
+from scenic_usd.converters.base import Converter, ConverterConfig, LabelledFaces, MeshPart, SceneData, mesh_part, safe_name
 from scenic_usd.errors import InputError
 
 __all__ = ["ReplicaConfig", "ReplicaConverter", "group_faces"]
@@ -73,16 +73,21 @@ class ReplicaConverter(Converter):
             return False
         return any((source / m).exists() for m in _MARKERS)
 
+    def input_files(self, source: Path) -> list[Path]:
+        """mesh.ply and, when present, habitat/info_semantic.json and (``semantic``)
+        habitat/mesh_semantic.ply: textures/, glass.sur, preseg.* and the rest are not read."""
+        root, mesh_path, sem_path, info_path = _scene_paths(Path(source))
+        cfg: ReplicaConfig = self.config  # type: ignore[assignment]
+        wanted = [mesh_path, info_path] + ([sem_path] if cfg.semantic else [])
+        return [f for f in wanted if f.is_file()]
+
     def load(self, source: Path) -> SceneData:
         source = Path(source)
-        root = source.parent if source.is_file() and source.name == "mesh.ply" else source
+        root, mesh_path, sem_path, info_path = _scene_paths(source)
         if not root.is_dir():
             raise InputError(source, "not a Replica scene folder (expected a folder holding mesh.ply)")
-        mesh_path = root / "mesh.ply"
         if not mesh_path.is_file():
             raise InputError(mesh_path, "missing: a Replica scene folder holds mesh.ply (and habitat/)")
-        sem_path = root / "habitat" / "mesh_semantic.ply"
-        info_path = root / "habitat" / "info_semantic.json"
         cfg: ReplicaConfig = self.config  # type: ignore[assignment]
         name = safe_name(root.name, "replica")
 
@@ -133,6 +138,13 @@ class ReplicaConverter(Converter):
             "using its geometry as the labelled mesh", mesh_path.parent, sem.n_faces, f.count if f else "?",
         )
         return mesh_part(sem, name)
+
+
+def _scene_paths(source: Path) -> tuple[Path, Path, Path, Path]:
+    """(scene folder, mesh.ply, habitat/mesh_semantic.ply, habitat/info_semantic.json) of a
+    scene folder or of its mesh.ply: every file ``load`` may read."""
+    root = source.parent if source.is_file() and source.name == "mesh.ply" else source
+    return root, root / "mesh.ply", root / "habitat" / "mesh_semantic.ply", root / "habitat" / "info_semantic.json"
 
 
 def _read_info(path: Path) -> dict[str, Any]:

@@ -125,3 +125,16 @@ def test_parser_rejects_other_files(tmp_path):
         parse_mujoco_smpl(bad)
     with pytest.raises(InputError):
         parse_mujoco_smpl(tmp_path / "missing.xml")
+
+
+def test_foot_joints_have_one_owner():
+    from scenic_usd.body.skeleton import FOOT_JOINT_NAMES, FOOT_JOINTS
+    from scenic_usd.eval import metrics
+    from scenic_usd.model import features
+    from scenic_usd.motion import clip
+    from scenic_usd.preview import scene
+
+    assert FOOT_JOINTS == (7, 8, 10, 11)  # left heel, right heel, left toe, right toe
+    assert tuple(SMPL22.names[j] for j in FOOT_JOINTS) == FOOT_JOINT_NAMES
+    assert features.CONTACT_JOINTS is clip.CONTACT_JOINTS is metrics.FOOT_JOINTS is FOOT_JOINTS
+    assert scene.CONTACT_JOINTS is FOOT_JOINT_NAMES

@@ -161,7 +161,7 @@ def test_resume_skips_done_clips(source, tmp_path):
     assert m3["timing"]["clips_processed"] == 1
     m4 = build_dataset(root, tmp_path, **dict(kw, variants=2))  # other options: everything again
     assert m4["timing"]["clips_processed"] == 5
-    assert not list(tmp_path.rglob("*.tmp"))  # atomic writes leave no temporaries
+    assert not [p for p in tmp_path.rglob("*") if p.name.startswith(".")]  # atomic writes leave no temporaries
 
 
 def test_parallel_build_matches_serial(source, tmp_path):
@@ -294,7 +294,7 @@ def test_floor_segments_keep_their_boxes_in_the_patch_frame():
 def test_export_shows_a_windows_boxes_as_labelled_meshes():
     import math
 
-    from scenic_usd.data.export import _box_part
+    from scenic_usd.stage.window import _box_part
     from scenic_usd.data.objects import Box
 
     part = _box_part(Box((1.0, 2.0, 0.5), (0.5, 0.25, 0.5), math.pi / 2, "seat"), "seat_0")

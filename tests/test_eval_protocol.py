@@ -94,6 +94,16 @@ def test_window_cases_take_seed_goal_and_text_from_the_window(tmp_path):
     assert s["goal_pos_cm"] == pytest.approx(0.0, abs=1e-3) and s["goal_rot_rad"] == pytest.approx(0.0, abs=1e-4)
 
 
+def test_a_window_ending_past_its_patch_gets_its_own_sole_as_ground(tmp_path):
+    root = make_synthetic_dataset(tmp_path / "d", n_train=8, n_test=8, shard_size=8)
+    test = MotionWindows(root, "test")
+    test.root_pos[3, -1, 0] += 50.0  # far past the patch: no surface below the goal
+    case = P.window_cases(test, [3])[0]
+    joints, _ = forward_kinematics(torch.as_tensor(case.truth["root_pos"][-1:]),
+                                   torch.as_tensor(case.truth["local_rot"][-1:]))
+    assert case.goals[0].position[2] == pytest.approx(float(soles(joints.numpy())[0, :, 2].min()), abs=1e-5)
+
+
 def test_parallel_workers_give_the_same_numbers():
     cases = [standing_case(0.0), standing_case(0.03), standing_case(slide=0.01)]
     one = P.evaluate([P.ground_truth_method()], cases, workers=1)[0]

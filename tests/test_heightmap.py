@@ -15,8 +15,8 @@ from scenic_usd.converters.heightmap import (
     PFNN_VSCALE_M,
     SCENIC_PATCH_HSCALE_M,
     HeightmapConverter,
-    decode_png_gray,
     heightgrid_to_mesh,
+    read_png_gray,
 )
 from scenic_usd.errors import InputError
 from scenic_usd.scene.surface import SurfaceField
@@ -140,7 +140,7 @@ def test_png16(tmp_path):
     img = rng.integers(0, 65535, size=(6, 9)).astype(np.uint16)
     p = tmp_path / "h16.png"
     write_png(p, img)
-    np.testing.assert_array_equal(decode_png_gray(p.read_bytes()), img)  # the built-in decoder
+    np.testing.assert_array_equal(read_png_gray(p), img)
     data, m = convert(p, hscale=0.2, vscale=1e-4)
     assert data.format == "png16"
     assert m.is_watertight
@@ -148,29 +148,55 @@ def test_png16(tmp_path):
     assert m.bounds[1, 2] == pytest.approx(img.max() * 1e-4, rel=1e-6)
     img8 = rng.integers(0, 255, size=(4, 4)).astype(np.uint8)
     write_png(tmp_path / "h8.png", img8)
-    np.testing.assert_array_equal(decode_png_gray((tmp_path / "h8.png").read_bytes()), img8)
+    np.testing.assert_array_equal(read_png_gray(tmp_path / "h8.png"), img8)
     data8, _ = convert(tmp_path / "h8.png")
     assert data8.format == "png"
 
 
-def test_png_without_pil(tmp_path, monkeypatch):
-    import sys
+# What the pure-Python decoder that Pillow replaced returned for these images: exactly the arrays
+# written (the former test_png16 asserted it; checked again against Pillow on 42 images, 1x1 to
+# 40x33, 8 and 16 bit, every filter type, when it was removed).
+OLD_DECODER_16 = np.array([[0, 1, 258, 65535, 32768],
+                           [65534, 255, 256, 4660, 43981],
+                           [7, 65280, 1000, 0, 65535],
+                           [12345, 54321, 2, 3, 513],
+                           [40000, 20000, 10000, 5000, 2500],
+                           [1, 65535, 0, 65535, 1]], dtype=np.uint16)  # six rows: filters 0-4, then 0 again
+OLD_DECODER_8 = np.array([[0, 1, 2, 255, 128],
+                          [254, 127, 3, 200, 100],
+                          [50, 25, 12, 6, 255],
+                          [9, 99, 199, 249, 0],
+                          [255, 0, 255, 0, 255]], dtype=np.uint8)
 
-    monkeypatch.setitem(sys.modules, "PIL", None)  # "import PIL" now raises ImportError
-    img = (np.arange(20).reshape(4, 5) * 3000).astype(np.uint16)
-    p = tmp_path / "h16.png"
-    write_png(p, img)
+
+@pytest.mark.parametrize("expected", [OLD_DECODER_16, OLD_DECODER_8], ids=["16-bit", "8-bit"])
+def test_png_decoding_matches_the_old_decoder(tmp_path, expected):
+    p = tmp_path / "grey.png"
+    write_png(p, expected)  # rows use the five PNG filter types in turn; 16-bit samples are big-endian
+    got = read_png_gray(p)
+    assert got.dtype == expected.dtype and got.shape == expected.shape
+    np.testing.assert_array_equal(got, expected)
     data, m = convert(p, hscale=1.0, vscale=1.0)
-    assert data.format == "png16"
-    assert m.bounds[1, 2] == pytest.approx(img.max())
+    assert data.format == ("png16" if expected.dtype == np.uint16 else "png")
+    assert m.bounds[1, 2] == pytest.approx(float(expected.max()))
+
+
+def test_truncated_png_is_an_input_error(tmp_path):
+    good, cut = tmp_path / "good.png", tmp_path / "cut.png"
+    write_png(good, OLD_DECODER_16)
+    cut.write_bytes(good.read_bytes()[:50])  # the header is intact, the image data is cut short
+    assert HeightmapConverter.detect(cut)
+    with pytest.raises(InputError, match="cannot decode PNG"):
+        HeightmapConverter().read(cut)
 
 
 def test_png16_written_by_pil(tmp_path):
-    Image = pytest.importorskip("PIL.Image")
+    from PIL import Image
+
     img = (np.arange(12 * 10).reshape(12, 10) * 500).astype(np.uint16)
     p = tmp_path / "pil16.png"
     Image.fromarray(img).save(p)
-    np.testing.assert_array_equal(decode_png_gray(p.read_bytes()), img)
+    np.testing.assert_array_equal(read_png_gray(p), img)
     data, m = convert(p, hscale=0.1, vscale=0.001)
     assert data.format == "png16"
     assert m.bounds[1, 2] == pytest.approx(img.max() * 0.001, rel=1e-6)

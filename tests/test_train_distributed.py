@@ -37,8 +37,8 @@ def test_torchrun_two_processes_gloo(tmp_path):
     texts = MotionWindows(data, "train").texts + MotionWindows(data, "test").texts
     TextEmbeddingCache(FakeEncoder(), run / "text_cache.npz").get(texts)
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "scenic_usd.train",
-           str(data), str(run), "--steps", "6", "--batch-size", "4", "--no-progress"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "scenic_usd.cli.main",
+           "train", "--data", str(data), "--out", str(run), "--steps", "6", "--batch-size", "4", "--no-progress"]
     cmd += [arg for k, v in SETTINGS.items() for arg in ("--set", f"{k}={v}")]
     # own session: the launcher signals its process group when workers exit, never pytest
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240, start_new_session=True)

@@ -13,16 +13,16 @@ imports it, so the local engine works without it.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterator
 
 from scenic_usd.batch.manifest import Row
 from scenic_usd.batch.tasks import one_line, result
 from scenic_usd.errors import InputError
+from scenic_usd.parallel import executor
 
 ENGINES = ("local", "ray")
 WORKER_DIED = "the worker process died while running this row"
@@ -60,8 +60,7 @@ class LocalEngine:
         size = min(self.workers, len(rows)) or 1
 
         def new_pool():
-            return ProcessPoolExecutor(size, mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=initializer, initargs=initargs)
+            return executor(size, start="spawn", initializer=initializer, initargs=initargs)
 
         pool = new_pool()
         try:

@@ -5,7 +5,7 @@ channel flickers. Motion-matching systems and DART clean both after generation, 
 and so does this module (plain batched numpy, no torch; a few ms per 100 frames):
 
 1. ``clean_contacts``: labels from the model's contact channel (T, 4) (left heel, right heel,
-   left toe, right toe = joints 7, 8, 10, 11; ``motion.clip.CONTACT_JOINTS``).
+   left toe, right toe = ``body.skeleton.FOOT_JOINTS``).
 
    * **evidence** (when the feet's positions are given): a point more than ``max_height``
      above its standing height over the ground, or moving faster than ``max_speed``, cannot
@@ -90,6 +90,7 @@ from collections.abc import Callable
 import numpy as np
 
 from scenic_usd.body.kinematics import forward_kinematics
+from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.body.ik import LEG_JOINTS, _hinge_world, _resolve_hinge, axis_angle_matrix, two_bone_ik
 
 __all__ = ["FOOT_HEIGHTS", "clean_contacts", "pin_feet", "cleanup_motion"]
@@ -210,7 +211,7 @@ def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off:
 
     contacts: (T, 4) probabilities or 0/1 (left heel, right heel, left toe, right toe).
     min_run: the shortest run of either state kept (frames). on / off: hysteresis thresholds.
-    feet: optional (T, 4, 3) world positions of joints 7, 8, 10, 11 (metres, Z up), for the
+    feet: optional (T, 4, 3) world positions of the ``FOOT_JOINTS`` (metres, Z up), for the
     evidence veto: a point more than ``max_height`` above ground + ``heights`` (the ground is
     ``height_fn(points (N, 3)) -> (N,)``, or the clip's own estimate, ``motion.contacts.estimate_ground``)
     or faster than ``max_speed`` metres per frame at 30 fps (``fps`` converts; None: no speed
@@ -466,7 +467,7 @@ def cleanup_motion(root_pos: np.ndarray, local_rot: np.ndarray, contacts_raw: np
     """
     root_pos, local_rot, contacts_raw = _check_motion(root_pos, local_rot, contacts_raw)
     fk = forward_kinematics(np.asarray(root_pos, np.float64), np.asarray(local_rot, np.float64))
-    feet = fk[0][:, [7, 8, 10, 11]] if evidence else None
+    feet = fk[0][:, list(FOOT_JOINTS)] if evidence else None
     clean = clean_contacts(contacts_raw, min_run, on, off, feet=feet, fps=fps, height_fn=height_fn, heights=heights,
                            **label_opts)
     pinned = local_rot

@@ -30,6 +30,11 @@ SMPL22_NAMES = (
     "left_wrist", "right_wrist",
 )  # fmt: skip
 SMPL22_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+# The foot joints, in the order of every four-value foot-contact array (features, clips, the
+# stage's scenic:motion:footContacts): left heel, right heel, left toe, right toe. SMPL's
+# "ankle" joint is the heel and its "foot" joint the ball of the foot (the toe).
+FOOT_JOINT_NAMES = ("left_ankle", "right_ankle", "left_foot", "right_foot")
+FOOT_JOINTS = tuple(SMPL22_NAMES.index(n) for n in FOOT_JOINT_NAMES)  # (7, 8, 10, 11)
 
 
 def mirror_from_names(names: tuple[str, ...]) -> tuple[int, ...]:

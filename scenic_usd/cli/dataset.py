@@ -113,7 +113,7 @@ def export_usd_cmd(directory, index, split, output):
       scenic-usd dataset export-usd data/scenic --index 12 -o window_12.usda
       scenic-usd preview window_12.usda -o window_12.gif
     """
-    from scenic_usd.data.export import export_window
+    from scenic_usd.stage.window import export_window
 
     path = export_window(directory, split, index, output)
     click.echo(f"wrote {path}")

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import click
@@ -29,8 +30,9 @@ def _value(text: str):
 @click.option("--no-canonicalization", is_flag=True, help="Ablation: canonicalise to the first frame, goal as a token.")
 @click.option("--no-scene-embedding", is_flag=True, help="Ablation: no scene tokens.")
 @click.option("--fresh", is_flag=True, help="Ignore existing checkpoints in --out.")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="Show the progress bar (rate, ETA).")
 def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrides, no_canonicalization,
-              no_scene_embedding, fresh):
+              no_scene_embedding, fresh, progress):
     """Train the SCENIC diffusion model; checkpoints are safetensors + JSON, resumed automatically.
 
     \b
@@ -63,5 +65,6 @@ def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrid
         over["scene_embedding"] = False
     if not Path(data_dir).is_dir():
         raise InputError(data_dir, "no such dataset folder")
-    metrics = train(data_dir, out_dir, over, resume=not fresh, progress=True)
-    click.echo(json.dumps(metrics, indent=2, default=str))
+    metrics = train(data_dir, out_dir, over, resume=not fresh, progress=progress)
+    if int(os.environ.get("RANK", 0)) == 0:  # under torchrun: one summary, not one a process
+        click.echo(json.dumps(metrics, indent=2, default=str))

@@ -1,6 +1,6 @@
 """``build_dataset``: clips -> 60-frame segments -> fitted terrain -> 40-frame training windows -> shards.
 
-Pipeline (per clip, in a ``multiprocessing.Pool`` of ``workers`` processes, default 2):
+Pipeline (per clip, in a pool of ``workers`` processes, ``scenic_usd.parallel``, default 2):
 
 1. ``sources.load_clip``: import, retarget to SMPL22 at 30 fps, per-frame labels and texts.
 2. Segments of ``SEGMENT`` = 60 frames every ``segment_stride`` = 30 frames, plus one segment
@@ -48,6 +48,7 @@ from scenic_usd.data.patches import PATCH_CELL, PATCH_SIZE, PatchDB, build_patch
 from scenic_usd.data.shards import FPS, SEED_FRAMES, WINDOW, write_shard
 from scenic_usd.data.sources import DATASETS, ClipSpec, clip_key, discover_clips, load_clip
 from scenic_usd.errors import InputError
+from scenic_usd.io.atomic import savez_atomic, write_text_atomic
 
 __all__ = ["BuildOptions", "build_dataset", "segment_starts", "assign_split", "process_clip", "clip_windows",
            "FORMAT_VERSION", "SEGMENT"]
@@ -219,17 +220,6 @@ _WORKER: dict = {}
 
 
 def _init_worker(db_path: str, opts_dict: dict) -> None:
-    # One thread per worker process: the pool already fills the cores, and OpenBLAS threads that
-    # the parent started before the fork would busy-wait against the other workers.
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except Exception:  # pragma: no cover
-        pass
     db = PatchDB.load(db_path, mmap=True)
     _WORKER["db"] = db
     _WORKER["opts"] = opts_dict
@@ -269,18 +259,11 @@ def process_clip(spec: ClipSpec, parts_dir: str, fingerprint: str, opts: BuildOp
         })
         if marker["segments"] == 0:
             marker["skipped"] = f"shorter than one {SEGMENT}-frame segment ({clip.num_frames} frames at {FPS} fps)"
-        part = Path(parts_dir) / f"{key}.npz"
-        tmp = part.with_name(f".{part.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, texts=np.array(texts, dtype=str), **arrays)
-        os.replace(tmp, part)
+        savez_atomic(Path(parts_dir) / f"{key}.npz", texts=np.array(texts, dtype=str), **arrays)
     except (InputError, ValueError) as exc:
         marker["error"] = str(exc)
     marker["seconds"] = round(time.perf_counter() - t0, 3)
-    mpath = Path(parts_dir) / f"{key}.json"
-    tmp = mpath.with_name(f".{mpath.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(marker, indent=1, sort_keys=True))
-    os.replace(tmp, mpath)
+    write_text_atomic(Path(parts_dir) / f"{key}.json", json.dumps(marker, indent=1, sort_keys=True))
     return marker
 
 
@@ -362,22 +345,24 @@ def build_dataset(source_dir: str | os.PathLike, out_dir: str | os.PathLike, opt
 
     bar = tqdm(total=len(todo), unit="clip", desc="fitting", disable=not opts.progress, dynamic_ncols=True)
     if todo:
-        if opts.workers <= 1:
+        if opts.workers <= 1 or len(todo) == 1:
             for s in todo:
                 m = process_clip(s, str(parts), fp, opts, db)
                 done[s.rel] = m
                 bar.update(1)
                 bar.set_postfix_str(f"{m.get('windows', 0)} windows")
         else:
-            import multiprocessing as mp
+            from scenic_usd.parallel import imap
 
-            ctx = mp.get_context("spawn") if os.name == "nt" else mp.get_context()
             big_first = sorted(todo, key=lambda s: -os.path.getsize(s.path))  # long clips first: better balance
-            with ctx.Pool(opts.workers, initializer=_init_worker, initargs=(str(db_path), {})) as pool:
-                for m in pool.imap_unordered(_process_star, [(s, str(parts), fp, opts) for s in big_first]):
-                    done[m["rel"]] = m
-                    bar.update(1)
-                    bar.set_postfix_str(f"{m.get('windows', 0)} windows")
+            # One thread per worker process: the pool already fills the cores, and OpenBLAS threads
+            # that the parent started before the fork would busy-wait against the other workers.
+            for m in imap(_process_star, [(s, str(parts), fp, opts) for s in big_first], opts.workers,
+                          torch_threads=1, blas_threads=1, initializer=_init_worker, initargs=(str(db_path), {}),
+                          ordered=False):
+                done[m["rel"]] = m
+                bar.update(1)
+                bar.set_postfix_str(f"{m.get('windows', 0)} windows")
     bar.close()
     fit_seconds = time.perf_counter() - t_fit
 
@@ -397,9 +382,7 @@ def build_dataset(source_dir: str | os.PathLike, out_dir: str | os.PathLike, opt
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=True, default=str))
 
 
 def _assemble(out_dir: Path, specs, done, split, opts: BuildOptions, db: PatchDB, fp: str) -> dict:

@@ -110,7 +110,7 @@ import numpy as np
 
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import default_proxy
-from scenic_usd.body.skeleton import SMPL22
+from scenic_usd.body.skeleton import FOOT_JOINTS, SMPL22
 from scenic_usd.data.fitting import sole_points
 from scenic_usd.data.objects import Box, ObjectTrack
 from scenic_usd.errors import InputError
@@ -622,7 +622,7 @@ class _Proxy:
         return out, np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64)
 
 
-_LOWER_LEGS = (_L_KNEE, _R_KNEE, 7, 8, 10, 11)
+_LOWER_LEGS = (_L_KNEE, _R_KNEE, *FOOT_JOINTS)
 _PROXY: _Proxy | None = None
 
 

@@ -85,6 +85,7 @@ import zlib
 
 import numpy as np
 
+from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.data.fitting import clean_contacts, fit_contacts, sole_points
 from scenic_usd.data.objects import Box, ObjectTrack, points_in_box
 from scenic_usd.motion._rot import yaw_matrix
@@ -98,7 +99,7 @@ __all__ = ["floor_height", "on_floor", "stance_samples", "fit_obstacles", "uniqu
 _PELVIS, _L_HIP, _R_HIP, _NECK, _HEAD = 0, 1, 2, 12, 15
 _L_SHO, _R_SHO, _L_WRIST, _R_WRIST = 16, 17, 20, 21
 _L_KNEE, _R_KNEE = 4, 5
-_FOOT_JOINTS = (7, 8, 10, 11)
+_FOOT_JOINTS = FOOT_JOINTS
 CHECK_SPACING = 0.04  # m, body points of the penetration check
 
 

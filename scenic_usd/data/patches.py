@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from scenic_usd.errors import InputError
+from scenic_usd.io.atomic import savez_atomic
 
 __all__ = ["PATCH_SIZE", "PATCH_CELL", "PatchDB", "crop_patches", "pfnn_tries_per_map", "load_heightmap",
            "procedural_terrains", "build_patch_db", "patch_slope_deg", "npz_memmap", "pixel_centres",
@@ -269,16 +270,10 @@ class PatchDB:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Uncompressed ``.npz`` (memory-mappable ``heights``), written atomically."""
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp.npz")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, heights=np.ascontiguousarray(self.heights, dtype=np.float32),
-                     source=np.asarray(self.source, dtype=str), params=np.asarray(self.params, dtype=np.float32),
-                     terrains=np.asarray(self.terrains, dtype=str), cell=np.array(self.cell, dtype=np.float64),
-                     meta=np.array(json.dumps(self.meta, sort_keys=True, default=str)))
-        os.replace(tmp, p)
-        return p
+        return savez_atomic(path, heights=np.ascontiguousarray(self.heights, dtype=np.float32),
+                            source=np.asarray(self.source, dtype=str), params=np.asarray(self.params, dtype=np.float32),
+                            terrains=np.asarray(self.terrains, dtype=str), cell=np.array(self.cell, dtype=np.float64),
+                            meta=np.array(json.dumps(self.meta, sort_keys=True, default=str)))
 
     @classmethod
     def load(cls, path: str | os.PathLike, mmap: bool = True) -> "PatchDB":

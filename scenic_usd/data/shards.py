@@ -28,9 +28,10 @@ key               shape / dtype       meaning
 Patch pixel (i, j) has its centre at x = (j - 63.5) * cell, y = (i - 63.5) * cell (the patch is
 centred on the xy origin; rows run along +Y, columns along +X).
 
-Shards are written to a temporary name and moved into place with ``os.replace``, so a reader
-never sees half a shard. ``load_split`` memory-maps the numeric arrays (the members are stored
-uncompressed), concatenating only when a split has several shards.
+Shards are written to a temporary name and moved into place with ``os.replace``
+(``scenic_usd.io.atomic``), so a reader never sees half a shard. ``load_split`` memory-maps the
+numeric arrays (the members are stored uncompressed), concatenating only when a split has
+several shards.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from scenic_usd.errors import InputError
+from scenic_usd.io.atomic import savez_atomic
 
 __all__ = ["WINDOW", "SEED_FRAMES", "FPS", "SHARD_KEYS", "OPTIONAL_KEYS", "write_shard", "read_shard", "load_split",
            "shard_paths", "check_shard"]
@@ -92,19 +94,10 @@ def check_shard(arrays: dict, where: str = "shard") -> int:
 
 
 def write_shard(path: str | os.PathLike, arrays: dict) -> Path:
-    """Check the contract and write ``path`` atomically (temporary file, then ``os.replace``)."""
+    """Check the contract and write ``path`` atomically (``scenic_usd.io.atomic.savez_atomic``)."""
     p = Path(path)
     check_shard(arrays, str(p))
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **{k: np.asarray(arrays[k]) for k in SHARD_KEYS})
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return p
+    return savez_atomic(p, **{k: np.asarray(arrays[k]) for k in SHARD_KEYS})
 
 
 def read_shard(path: str | os.PathLike, mmap: bool = True) -> dict[str, np.ndarray]:

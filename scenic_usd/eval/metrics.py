@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenic_usd.body.skeleton import FOOT_JOINTS  # left heel (ankle), right heel, left toe (foot), right toe
 from scenic_usd.motion.contacts import SMPL_FOOT_HEIGHTS
 
-FOOT_JOINTS = (7, 8, 10, 11)  # left heel (ankle), right heel, left toe (foot), right toe
 # joint heights above the sole: the values the dataset's contacts and terrain fitting use
 SOLE_HEIGHTS = np.asarray(SMPL_FOOT_HEIGHTS, dtype=np.float64)
 

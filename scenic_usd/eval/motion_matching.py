@@ -36,6 +36,7 @@ import torch
 
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_6d_to_matrix
+from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
 from scenic_usd.data.fitting import sample_own_heights
@@ -45,7 +46,7 @@ from scenic_usd.model.pipeline import GenerationResult, body_constants
 from scenic_usd.scene.surface import ground_height
 
 FUTURE = (10, 20, 30)
-ANKLES = (7, 8)
+ANKLES = FOOT_JOINTS[:2]  # the heels
 N_SEED = 10
 
 

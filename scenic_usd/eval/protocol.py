@@ -95,6 +95,9 @@ def window_cases(data, indices: Sequence[int], tolerance_m: float = 0.15, max_se
         surface = patch_surface(data.patch[i].astype(np.float32), cell)
         end = root[-1]
         ground = float(surface.height_below(np.array([[end[0], end[1], end[2]]]))[0])
+        if not math.isfinite(ground):  # a fast window can end past its patch: stand on its own lowest sole
+            joints, _ = forward_kinematics(torch.as_tensor(root[-1:], dtype=torch.float32), torch.as_tensor(rot[-1:]))
+            ground = float(M.soles(joints.numpy())[0, :, 2].min())
         heading = math.degrees(float(heading_from_matrix(rot[-1, 0])))
         text = data.texts[int(data.text_ids[i, -1])]
         goal = Goal((float(end[0]), float(end[1]), ground), heading, text, tolerance_m=tolerance_m, name=f"window {i}")
@@ -217,20 +220,14 @@ def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3,
     global _JOBS
     _JOBS = (methods, cases, seed)
     try:
-        if workers > 1 and len(jobs) > 1:
-            import multiprocessing as mp
+        from scenic_usd.parallel import imap
 
-            # fork: the workers inherit the loaded models and the motion-matching database
-            with mp.get_context("fork").Pool(workers, initializer=torch.set_num_threads, initargs=(1,)) as pool:
-                for job, score in zip(jobs, pool.imap(_run_job, jobs)):
-                    scores[job] = score
-                    if progress:
-                        progress(methods[job[0]].name)
-        else:
-            for job in jobs:
-                scores[job] = _run_job(job)
-                if progress:
-                    progress(methods[job[0]].name)
+        # fork: the workers inherit the loaded models and the motion-matching database; with one
+        # worker (or one job) the jobs run here. strict: the pool is closed once the last arrives.
+        for job, score in zip(jobs, imap(_run_job, jobs, workers, start="fork", torch_threads=1), strict=True):
+            scores[job] = score
+            if progress:
+                progress(methods[job[0]].name)
     finally:
         _JOBS = None
     results = []

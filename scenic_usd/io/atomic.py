@@ -56,3 +56,16 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def savez_atomic(path: str | os.PathLike, /, **arrays) -> Path:
+    """``np.savez`` (uncompressed, so ``np.load(mmap_mode=...)`` can map its members) of ``arrays``
+    to ``path``, atomically. It writes through an open file, so numpy appends no ``.npz``: the
+    file is ``path`` whatever its suffix. Returns ``path``."""
+    import numpy as np
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+    return path

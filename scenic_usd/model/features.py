@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from scenic_usd.body._arrays import numpy_in_out
+from scenic_usd.body.skeleton import FOOT_JOINTS
 
 N_JOINTS = 22
 N_FRAMES = 40  # frames per window
@@ -52,7 +53,7 @@ ROOT_POS_SLICE = slice(132, 135)
 CONTACT_SLICE = slice(135, 139)
 FEATURE_DIM = 139
 GOAL_DIM = 5  # x, y, z, cos(heading), sin(heading) in the reference frame
-CONTACT_JOINTS = (7, 8, 10, 11)  # left ankle (heel), right ankle, left foot (toe), right foot
+CONTACT_JOINTS = FOOT_JOINTS  # left ankle (heel), right ankle, left foot (toe), right foot
 
 
 @dataclass

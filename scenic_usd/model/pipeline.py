@@ -58,6 +58,7 @@ import torch
 from scenic_usd.body import smpl_neutral
 from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import BodyProxy, pose_points, surface_points
+from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guide_x0
 from scenic_usd.diffusion.samplers import make_sampler, sample
@@ -66,7 +67,6 @@ from scenic_usd.goal import Goal
 from scenic_usd.model.bundle import ModelBundle, load_model
 from scenic_usd.model.denoiser import Denoiser
 from scenic_usd.model.features import (
-    CONTACT_JOINTS,
     Frame,
     N_JOINTS,
     from_canonical,
@@ -91,7 +91,7 @@ def body_constants() -> dict:
     pts, idx = surface_points(smpl_neutral.GEOMS, spacing=0.08, seed=0)
     return {
         "pelvis_height": float(proxy.joints_rest[0, 2]),
-        "foot_heights": torch.tensor(proxy.joints_rest[list(CONTACT_JOINTS), 2], dtype=torch.float32),
+        "foot_heights": torch.tensor(proxy.joints_rest[list(FOOT_JOINTS), 2], dtype=torch.float32),
         "points_local": torch.tensor(pts, dtype=torch.float32),
         "points_joint": torch.tensor(idx, dtype=torch.long),
     }
@@ -475,7 +475,7 @@ class ScenicPipeline:
         on the flat sample)."""
         from scenic_usd.body.footlock import clean_contacts
 
-        feet = joints[0][:, list(CONTACT_JOINTS)].double().cpu().numpy()
+        feet = joints[0][:, list(FOOT_JOINTS)].double().cpu().numpy()
 
         def ground(points):
             xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=patch.heights.device)

@@ -63,6 +63,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -174,134 +175,164 @@ def parse_bvh(path: str | os.PathLike | None = None, text: str | None = None) ->
     where = os.fspath(path) if path is not None else "<string>"
     if text is None:
         text = read_text(where, "BVH")  # plain or gzip-compressed (.bvh.gz)
-    lines = text.splitlines()
-    n = len(lines)
-    i = 0
+    lines = _Lines(where, text.splitlines())
+    skel = _read_hierarchy(lines)
+    frames, frame_time = _read_motion_header(lines)
+    data_lines, warnings = _frame_lines(lines, frames)
+    motion = _frame_values(where, data_lines, frames, sum(len(c) for c in skel.channels))
+    return BVHFile(tuple(skel.names), tuple(skel.parents), np.stack(skel.offsets), tuple(skel.channels),
+                   skel.end_sites, frame_time, motion, where, warnings)
 
-    def err(line_no: int, problem: str):
-        raise InputError(where, f"line {line_no + 1}: {problem}")
 
-    def next_tokens() -> tuple[int, list[str]]:
-        nonlocal i
-        while i < n:
-            toks = lines[i].split()
-            i += 1
+class _Lines:
+    """A cursor over a BVH file's lines; every error names the file (and the 1-based line)."""
+
+    def __init__(self, where: str, lines: list[str]):
+        self.where, self.lines, self.i = where, lines, 0
+
+    def err(self, line_no: int, problem: str) -> NoReturn:
+        raise InputError(self.where, f"line {line_no + 1}: {problem}")
+
+    def next_tokens(self) -> tuple[int, list[str]]:
+        """(line index, tokens) of the next non-blank line; only the hierarchy reads this way."""
+        while self.i < len(self.lines):
+            toks = self.lines[self.i].split()
+            self.i += 1
             if toks:
-                return i - 1, toks
-        raise InputError(where, "unexpected end of file inside HIERARCHY (truncated?)")
+                return self.i - 1, toks
+        raise InputError(self.where, "unexpected end of file inside HIERARCHY (truncated?)")
 
-    ln, toks = next_tokens()
-    if toks[0].upper() != "HIERARCHY":
-        err(ln, f"expected HIERARCHY, found {toks[0]!r}: not a BVH file")
-
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[np.ndarray] = []
-    channels: list[tuple[str, ...]] = []
-    end_sites: list[tuple[int, np.ndarray]] = []
-    # stack entries: joint index, or -2 - parent for an End Site block
-    stack: list[int] = []
-    have_offset: list[bool] = []
-
-    def floats(ln_: int, vals: list[str], k: int, what: str) -> np.ndarray:
+    def floats(self, line_no: int, vals: list[str], k: int, what: str) -> np.ndarray:
+        """Exactly ``k`` numbers from one line's tokens (``what`` names them in errors)."""
         if len(vals) != k:
-            err(ln_, f"{what} needs {k} numbers, got {len(vals)}")
+            self.err(line_no, f"{what} needs {k} numbers, got {len(vals)}")
         try:
             return np.array([float(v) for v in vals])
         except ValueError:
-            err(ln_, f"{what} has a non-numeric value in {' '.join(vals)!r}")
+            self.err(line_no, f"{what} has a non-numeric value in {' '.join(vals)!r}")
 
+
+@dataclass
+class _Skeleton:
+    """The hierarchy as read so far. ``stack``: the open blocks, innermost last; a joint's
+    index, or ``-2 - parent`` for an End Site (so a negative entry means "not a joint")."""
+
+    names: list[str] = field(default_factory=list)
+    parents: list[int] = field(default_factory=list)
+    offsets: list[np.ndarray] = field(default_factory=list)
+    channels: list[tuple[str, ...]] = field(default_factory=list)
+    end_sites: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    stack: list[int] = field(default_factory=list)
+
+    def in_joint(self) -> bool:
+        return bool(self.stack) and self.stack[-1] >= 0
+
+
+def _read_hierarchy(lines: _Lines) -> _Skeleton:
+    """``HIERARCHY`` up to the ``}`` that closes the ROOT, one keyword per line."""
+    ln, toks = lines.next_tokens()
+    if toks[0].upper() != "HIERARCHY":
+        lines.err(ln, f"expected HIERARCHY, found {toks[0]!r}: not a BVH file")
+    skel = _Skeleton()
     while True:
-        ln, toks = next_tokens()
+        ln, toks = lines.next_tokens()
         key = toks[0].upper()
-        if key in ("ROOT", "JOINT"):
-            if key == "ROOT" and (names or stack):
-                err(ln, "a second ROOT: only one skeleton per file is supported")
-            if key == "JOINT" and (not stack or stack[-1] < 0):
-                err(ln, "JOINT outside a joint block")
-            if len(toks) < 2:
-                err(ln, f"{toks[0]} without a name")
-            jname = " ".join(toks[1:])
-            if jname in names:
-                err(ln, f"duplicate joint name {jname!r}")
-            ln2, t2 = next_tokens()
-            if t2 != ["{"]:
-                err(ln2, f"expected '{{' after {toks[0]} {jname}")
-            parents.append(stack[-1] if stack else -1)
-            names.append(jname)
-            offsets.append(np.zeros(3))
-            channels.append(())
-            have_offset.append(False)
-            stack.append(len(names) - 1)
-        elif key == "END":
-            if len(toks) < 2 or toks[1].upper() != "SITE":
-                err(ln, f"expected 'End Site', found {' '.join(toks)!r}")
-            if not stack or stack[-1] < 0:
-                err(ln, "End Site outside a joint block")
-            ln2, t2 = next_tokens()
-            if t2 != ["{"]:
-                err(ln2, "expected '{' after End Site")
-            end_sites.append((stack[-1], np.zeros(3)))
-            stack.append(-2 - stack[-1])
-        elif key == "OFFSET":
-            if not stack:
-                err(ln, "OFFSET outside a block")
-            vec = floats(ln, toks[1:], 3, "OFFSET")
-            if stack[-1] >= 0:
-                offsets[stack[-1]] = vec
-                have_offset[stack[-1]] = True
-            else:
-                end_sites[-1] = (end_sites[-1][0], vec)
-        elif key == "CHANNELS":
-            if not stack or stack[-1] < 0:
-                err(ln, "CHANNELS outside a joint block")
-            try:
-                k = int(toks[1])
-            except (IndexError, ValueError):
-                err(ln, "CHANNELS needs a count")
-            chans = tuple(toks[2:])
-            if len(chans) != k:
-                err(ln, f"CHANNELS declares {k} channels but lists {len(chans)}")
-            for c in chans:
-                if not _CHANNEL_RE.match(c):
-                    err(ln, f"unknown channel {c!r}")
-            rot_axes = [c[0] for c in chans if c.endswith("rotation")]
-            if len(set(rot_axes)) != len(rot_axes) or len(rot_axes) > 3:
-                err(ln, f"repeated rotation axis in {' '.join(chans)}")
-            channels[stack[-1]] = chans
-        elif key == "}":
-            if not stack:
-                err(ln, "unbalanced '}'")
-            stack.pop()
-            if not stack:
+        step = _HIERARCHY_KEYWORDS.get(key)
+        if step is not None:
+            step(lines, skel, ln, toks)
+            if key == "}" and not skel.stack:
                 break
         elif key == "MOTION":
-            err(ln, "MOTION before the hierarchy was closed (missing '}')")
+            lines.err(ln, "MOTION before the hierarchy was closed (missing '}')")
         else:
-            err(ln, f"unknown keyword {toks[0]!r} in HIERARCHY")
+            lines.err(ln, f"unknown keyword {toks[0]!r} in HIERARCHY")
+    if not skel.names:
+        raise InputError(lines.where, "no ROOT joint")
+    return skel
 
-    if not names:
-        raise InputError(where, "no ROOT joint")
 
-    # MOTION section
-    while i < n and not lines[i].split():
-        i += 1
-    if i >= n:
-        raise InputError(where, "no MOTION section (truncated?)")
-    if lines[i].split()[0].upper() != "MOTION":
-        err(i, f"expected MOTION, found {lines[i].split()[0]!r}")
-    i += 1
-    header: dict[str, str] = {}
-    for want in ("FRAMES", "FRAME TIME"):
-        while i < n and not lines[i].strip():
-            i += 1
-        if i >= n:
-            raise InputError(where, f"missing '{want.title()}:' line (truncated?)")
-        key, _, val = lines[i].partition(":")
-        if " ".join(key.split()).upper() != want:
-            err(i, f"expected '{want.title()}:', found {lines[i].strip()!r}")
-        header[want] = val.strip()
-        i += 1
+def _open_joint(lines: _Lines, skel: _Skeleton, ln: int, toks: list[str]) -> None:
+    """``ROOT name`` / ``JOINT name`` and its ``{``: a new joint under the innermost open one."""
+    key = toks[0].upper()
+    if key == "ROOT" and (skel.names or skel.stack):
+        lines.err(ln, "a second ROOT: only one skeleton per file is supported")
+    if key == "JOINT" and not skel.in_joint():
+        lines.err(ln, "JOINT outside a joint block")
+    if len(toks) < 2:
+        lines.err(ln, f"{toks[0]} without a name")
+    jname = " ".join(toks[1:])
+    if jname in skel.names:
+        lines.err(ln, f"duplicate joint name {jname!r}")
+    ln2, t2 = lines.next_tokens()
+    if t2 != ["{"]:
+        lines.err(ln2, f"expected '{{' after {toks[0]} {jname}")
+    skel.parents.append(skel.stack[-1] if skel.stack else -1)
+    skel.names.append(jname)
+    skel.offsets.append(np.zeros(3))
+    skel.channels.append(())
+    skel.stack.append(len(skel.names) - 1)
+
+
+def _open_end_site(lines: _Lines, skel: _Skeleton, ln: int, toks: list[str]) -> None:
+    """``End Site`` and its ``{``: a leaf point of the innermost joint."""
+    if len(toks) < 2 or toks[1].upper() != "SITE":
+        lines.err(ln, f"expected 'End Site', found {' '.join(toks)!r}")
+    if not skel.in_joint():
+        lines.err(ln, "End Site outside a joint block")
+    ln2, t2 = lines.next_tokens()
+    if t2 != ["{"]:
+        lines.err(ln2, "expected '{' after End Site")
+    skel.end_sites.append((skel.stack[-1], np.zeros(3)))
+    skel.stack.append(-2 - skel.stack[-1])
+
+
+def _set_offset(lines: _Lines, skel: _Skeleton, ln: int, toks: list[str]) -> None:
+    """``OFFSET x y z`` of the innermost joint or End Site."""
+    if not skel.stack:
+        lines.err(ln, "OFFSET outside a block")
+    vec = lines.floats(ln, toks[1:], 3, "OFFSET")
+    if skel.stack[-1] >= 0:
+        skel.offsets[skel.stack[-1]] = vec
+    else:
+        skel.end_sites[-1] = (skel.end_sites[-1][0], vec)
+
+
+def _set_channels(lines: _Lines, skel: _Skeleton, ln: int, toks: list[str]) -> None:
+    """``CHANNELS n ...`` of the innermost joint: n known channel names, each rotation axis at
+    most once (``local_transforms`` turns the listed order into the Euler order)."""
+    if not skel.in_joint():
+        lines.err(ln, "CHANNELS outside a joint block")
+    try:
+        k = int(toks[1])
+    except (IndexError, ValueError):
+        lines.err(ln, "CHANNELS needs a count")
+    chans = tuple(toks[2:])
+    if len(chans) != k:
+        lines.err(ln, f"CHANNELS declares {k} channels but lists {len(chans)}")
+    for c in chans:
+        if not _CHANNEL_RE.match(c):
+            lines.err(ln, f"unknown channel {c!r}")
+    rot_axes = [c[0] for c in chans if c.endswith("rotation")]
+    if len(set(rot_axes)) != len(rot_axes) or len(rot_axes) > 3:
+        lines.err(ln, f"repeated rotation axis in {' '.join(chans)}")
+    skel.channels[skel.stack[-1]] = chans
+
+
+def _close_block(lines: _Lines, skel: _Skeleton, ln: int, toks: list[str]) -> None:
+    """``}``: closes the innermost block (the hierarchy ends when the ROOT's closes)."""
+    if not skel.stack:
+        lines.err(ln, "unbalanced '}'")
+    skel.stack.pop()
+
+
+_HIERARCHY_KEYWORDS = {"ROOT": _open_joint, "JOINT": _open_joint, "END": _open_end_site, "OFFSET": _set_offset,
+                       "CHANNELS": _set_channels, "}": _close_block}
+
+
+def _read_motion_header(lines: _Lines) -> tuple[int, float]:
+    """``MOTION``, ``Frames: n`` and ``Frame Time: s`` -> (frame count, frame time), checked."""
+    header = _motion_header_fields(lines)
+    where = lines.where
     try:
         frames = int(header["FRAMES"])
         if frames < 0:
@@ -314,15 +345,50 @@ def parse_bvh(path: str | os.PathLike | None = None, text: str | None = None) ->
         raise InputError(where, f"bad frame time {header['FRAME TIME']!r}") from None
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise InputError(where, f"frame time must be positive, got {frame_time}")
+    return frames, frame_time
 
-    n_ch = sum(len(c) for c in channels)
-    data_lines = [(k, ln_) for k, ln_ in enumerate(lines[i:], start=i) if ln_.strip()]
+
+def _motion_header_fields(lines: _Lines) -> dict[str, str]:
+    """The raw ``Frames`` and ``Frame Time`` values after ``MOTION`` (blank lines between them
+    allowed); leaves the cursor on the line after ``Frame Time``, where the frames start."""
+    text, n = lines.lines, len(lines.lines)
+    while lines.i < n and not text[lines.i].split():
+        lines.i += 1
+    if lines.i >= n:
+        raise InputError(lines.where, "no MOTION section (truncated?)")
+    if text[lines.i].split()[0].upper() != "MOTION":
+        lines.err(lines.i, f"expected MOTION, found {text[lines.i].split()[0]!r}")
+    lines.i += 1
+    header: dict[str, str] = {}
+    for want in ("FRAMES", "FRAME TIME"):
+        while lines.i < n and not text[lines.i].strip():
+            lines.i += 1
+        if lines.i >= n:
+            raise InputError(lines.where, f"missing '{want.title()}:' line (truncated?)")
+        key, _, val = text[lines.i].partition(":")
+        if " ".join(key.split()).upper() != want:
+            lines.err(lines.i, f"expected '{want.title()}:', found {text[lines.i].strip()!r}")
+        header[want] = val.strip()
+        lines.i += 1
+    return header
+
+
+def _frame_lines(lines: _Lines, frames: int) -> tuple[list[tuple[int, str]], list[str]]:
+    """The declared number of non-blank (line index, line) pairs after the header, and warnings;
+    fewer is an error (a truncated file), more are dropped with a warning."""
+    data_lines = [(k, ln_) for k, ln_ in enumerate(lines.lines[lines.i:], start=lines.i) if ln_.strip()]
     warnings: list[str] = []
     if len(data_lines) < frames:
-        raise InputError(where, f"declares {frames} frames but has only {len(data_lines)} (truncated?)")
+        raise InputError(lines.where, f"declares {frames} frames but has only {len(data_lines)} (truncated?)")
     if len(data_lines) > frames:
         warnings.append(f"{len(data_lines) - frames} data lines after the {frames} declared frames ignored")
         data_lines = data_lines[:frames]
+    return data_lines, warnings
+
+
+def _frame_values(where: str, data_lines: list[tuple[int, str]], frames: int, n_ch: int) -> np.ndarray:
+    """(frames, n_ch) channel values. Parsed in one pass for speed; only on a failure are the
+    lines searched again, to name the first bad line in the message."""
     counts = np.fromiter((len(ln_.split()) for _, ln_ in data_lines), dtype=np.int64, count=len(data_lines))
     bad = np.nonzero(counts != n_ch)[0]
     if bad.size:
@@ -344,8 +410,7 @@ def parse_bvh(path: str | os.PathLike | None = None, text: str | None = None) ->
     if not np.all(np.isfinite(motion)):
         k = int(np.nonzero(~np.isfinite(motion).all(1))[0][0])
         raise InputError(where, f"line {data_lines[k][0] + 1}: non-finite value")
-    return BVHFile(tuple(names), tuple(parents), np.stack(offsets), tuple(channels), end_sites, frame_time, motion,
-                   where, warnings)
+    return motion
 
 
 def _parse_numbers(text: str, count: int) -> np.ndarray | None:

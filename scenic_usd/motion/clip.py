@@ -26,12 +26,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from scenic_usd.body.kinematics import forward_kinematics
-from scenic_usd.body.skeleton import SMPL22
+from scenic_usd.body.skeleton import FOOT_JOINTS, SMPL22
 from scenic_usd.motion._rot import nearest_frames, resample_rotations, resample_times
 
 __all__ = ["MotionClip", "CONTACT_JOINTS", "CONTACT_NAMES", "MIRROR_M"]
 
-CONTACT_JOINTS = (7, 8, 10, 11)  # left_ankle, right_ankle, left_foot, right_foot
+CONTACT_JOINTS = FOOT_JOINTS  # left_ankle, right_ankle, left_foot, right_foot
 CONTACT_NAMES = ("left_heel", "right_heel", "left_toe", "right_toe")
 _CONTACT_MIRROR = (1, 0, 3, 2)
 MIRROR_M = np.diag([1.0, -1.0, 1.0])  # reflection y -> -y (the body's sagittal XZ plane)

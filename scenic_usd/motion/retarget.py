@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenic_usd.body.kinematics import forward_kinematics, global_to_local
-from scenic_usd.body.skeleton import SMPL22, SMPL22_NAMES, SMPL22_PARENTS
+from scenic_usd.body.skeleton import FOOT_JOINT_NAMES, SMPL22, SMPL22_NAMES, SMPL22_PARENTS
 from scenic_usd.errors import InputError
 from scenic_usd.motion._rot import normalize, resample_times, wahba
 from scenic_usd.motion.clip import MotionClip
@@ -641,7 +641,7 @@ def foot_skate_cm(feet: np.ndarray, contacts: np.ndarray) -> float:
     return float(100.0 * step[both].mean())
 
 
-_FEET = ("left_ankle", "right_ankle", "left_foot", "right_foot")
+_FEET = FOOT_JOINT_NAMES
 
 
 # --------------------------------------------------------------------------- retarget
@@ -672,6 +672,55 @@ def retarget(
     skip_frames: drop this many leading frames after taking the rest pose (a T-pose frame 0).
     """
     where = src.source or src.name
+    match = _match_skeletons(src, joint_map, where)
+    if src.num_frames == 0:
+        raise InputError(where, "the motion has no frames")
+    src_rest, g_rest = _source_rest_pose(src, rest, where)
+    src, labels = _drop_leading_frames(src, labels, skip_frames, where)
+    smpl_rest = SMPL22.rest_positions()
+    align = rest_alignment(smpl_rest, src_rest, match.pos, transfer_only=TRANSFER_ONLY)
+    ratio = _leg_ratio(smpl_rest, src_rest, match.pos)
+    src_pos, src_grot = src.forward()
+    g = _transfer_rotations(src_grot, g_rest, align, match)
+    if refine:
+        _fit_bone_directions(g, src_pos, src_rest, smpl_rest, match, prior_weight)
+    twist_fix, foot_fix = _calibrate_twist_and_feet(g, src_pos, smpl_rest, match, src.fps, refine, calibrate_feet)
+    _fill_unmapped(g, smpl_rest, match)
+    local = global_to_local(np.ascontiguousarray(g))
+    root, src_anchor = _place_root(g, src_pos, smpl_rest, match, ratio)
+    clip = MotionClip(root_pos=root, local_rot=local, fps=src.fps, name=src.name, source=src.source, labels=labels,
+                      meta=dict(src.meta, joint_map=match.name, leg_ratio=ratio, retargeted_from_fps=src.fps,
+                                foot_pitch_correction_deg=foot_fix, hinge_twist_correction_deg=twist_fix))
+    pose = _pose_metrics(root, local, src_pos, src_rest, smpl_rest, src_anchor, align[0], match, ratio)
+    out_fps = src.fps if fps is None else float(fps)
+    if fps is not None:
+        clip = clip.resample(out_fps)
+    feet = _foot_metrics(clip, src_pos, src.fps, out_fps, match, ratio, compute_contacts)
+    report = RetargetReport(joint_map=match.name, leg_ratio=ratio, **pose, **feet, fps_in=src.fps, fps_out=out_fps,
+                            frames_in=src.num_frames, frames_out=clip.num_frames)
+    clip.meta["retarget"] = report.summary()
+    return clip, report
+
+
+@dataclass
+class _JointMatch:
+    """How SMPL22 joints read a source skeleton: ``pos`` SMPL joint -> source point (joint or
+    site) giving its position; ``rot`` SMPL joint -> source joint giving its rotation (sites
+    give none)."""
+
+    name: str
+    pos: dict[int, int]
+    rot: dict[int, int]
+
+    @property
+    def hips(self) -> bool:
+        """Both hips mapped: the hip midpoint, not the root, anchors the body (step 4)."""
+        return _IDX["left_hip"] in self.pos and _IDX["right_hip"] in self.pos
+
+
+def _match_skeletons(src: SourceMotion, joint_map: str | dict | None, where: str) -> _JointMatch:
+    """Step 1: resolve the joint map (named, custom or detected) against the source's joints;
+    every name it uses must exist, and the pelvis must be mapped."""
     if isinstance(joint_map, dict):
         map_name, mapping = "custom", joint_map
     else:
@@ -679,10 +728,8 @@ def retarget(
         if map_name not in JOINT_MAPS:
             raise InputError(where, f"unknown joint map {map_name!r}; known: {', '.join(JOINT_MAPS)}")
         mapping = JOINT_MAPS[map_name]
-    points = src.point_names()
-    pidx = {n: i for i, n in enumerate(points)}
-    smpl_to_pos: dict[int, int] = {}
-    smpl_to_rot: dict[int, int] = {}
+    pidx = {n: i for i, n in enumerate(src.point_names())}
+    match = _JointMatch(map_name, {}, {})
     for smpl_name, entry in mapping.items():
         if smpl_name not in SMPL22_NAMES:
             raise InputError(where, f"joint map names {smpl_name!r}, not an SMPL22 joint")
@@ -691,24 +738,29 @@ def retarget(
             missing = pos_name if pos_name not in pidx else rot_name
             raise InputError(where, f"joint map {map_name!r} needs source joint {missing!r}, which the skeleton lacks")
         j = SMPL22_NAMES.index(smpl_name)
-        smpl_to_pos[j] = pidx[pos_name]
+        match.pos[j] = pidx[pos_name]
         if rot_name in src.names:  # a site gives a position only; the SMPL joint keeps identity local
-            smpl_to_rot[j] = src.index(rot_name)
-    if 0 not in smpl_to_pos:
+            match.rot[j] = src.index(rot_name)
+    if 0 not in match.pos:
         raise InputError(where, "the joint map must map the pelvis")
-    if src.num_frames == 0:
-        raise InputError(where, "the motion has no frames")
+    return match
 
-    # rest pose of the source: zero rotations or a chosen frame
+
+def _source_rest_pose(src: SourceMotion, rest: str | int, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The source rest pose the alignment is measured in: (points (P, 3) relative to the root,
+    global joint rotations (J, 3, 3)); the zero-rotation pose or a chosen T-pose frame."""
     if rest == "zero":
-        src_rest = src.rest_positions()
-        g_rest = np.broadcast_to(np.eye(3), (src.num_joints, 3, 3))
-    else:
-        f = 0 if rest == "first_frame" else int(rest)
-        if not 0 <= f < src.num_frames:
-            raise InputError(where, f"rest frame {f} outside the clip's {src.num_frames} frames")
-        pos_f, rot_f = src.forward(src.local_rot[f : f + 1], src.root_pos[f : f + 1])
-        src_rest, g_rest = pos_f[0] - pos_f[0, 0], rot_f[0]
+        return src.rest_positions(), np.broadcast_to(np.eye(3), (src.num_joints, 3, 3))
+    f = 0 if rest == "first_frame" else int(rest)
+    if not 0 <= f < src.num_frames:
+        raise InputError(where, f"rest frame {f} outside the clip's {src.num_frames} frames")
+    pos_f, rot_f = src.forward(src.local_rot[f : f + 1], src.root_pos[f : f + 1])
+    return pos_f[0] - pos_f[0, 0], rot_f[0]
+
+
+def _drop_leading_frames(src: SourceMotion, labels, skip_frames: int, where: str):
+    """(src, labels) without the first ``skip_frames`` frames (taken after the rest pose, which
+    may be one of them); the labels must then match the frames one to one."""
     if skip_frames:
         if skip_frames >= src.num_frames:
             raise InputError(where, f"skip_frames={skip_frames} leaves no frames of {src.num_frames}")
@@ -716,8 +768,12 @@ def retarget(
         labels = None if labels is None else np.asarray(labels)[skip_frames:]
     if labels is not None and len(labels) != src.num_frames:
         raise InputError(where, f"{len(labels)} labels for {src.num_frames} frames")
-    smpl_rest = SMPL22.rest_positions()
-    align = rest_alignment(smpl_rest, src_rest, smpl_to_pos, transfer_only=TRANSFER_ONLY)
+    return src, labels
+
+
+def _leg_ratio(smpl_rest: np.ndarray, src_rest: np.ndarray, smpl_to_pos: dict[int, int]) -> float:
+    """Step 4's scale: SMPL's hip-knee-ankle length over the source's, both legs summed (1
+    without a mapped leg); legs, not height, since the feet are what must land right."""
 
     def chain_len(pts: np.ndarray, names_idx: list[int]) -> float:
         return float(sum(np.linalg.norm(pts[b] - pts[a]) for a, b in zip(names_idx, names_idx[1:])))
@@ -728,49 +784,67 @@ def retarget(
         if all(i in smpl_to_pos for i in ids):
             legs.append((chain_len(smpl_rest, ids), chain_len(src_rest, [smpl_to_pos[i] for i in ids])))
     if legs and sum(s for _, s in legs) > 0:
-        ratio = sum(a for a, _ in legs) / sum(s for _, s in legs)
-    else:
-        ratio = 1.0
+        return sum(a for a, _ in legs) / sum(s for _, s in legs)
+    return 1.0
 
-    # global rotations, per mapped joint, all frames at once
-    src_pos, src_grot = src.forward()
-    t = src.num_frames
-    g = np.empty((t, 22, 3, 3))
-    have = np.zeros(22, dtype=bool)
-    for j, r in smpl_to_rot.items():
+
+def _transfer_rotations(src_grot: np.ndarray, g_rest: np.ndarray, align: dict[int, np.ndarray],
+                        match: _JointMatch) -> np.ndarray:
+    """Step 2a: global SMPL rotations (T, 22, 3, 3) ``R_src(t) G_rest^T A_j`` of the joints with
+    a source rotation, all frames at once; the other joints' entries are left unset."""
+    g = np.empty((src_grot.shape[0], 22, 3, 3))
+    for j, r in match.rot.items():
         g[:, j] = src_grot[:, r] @ (g_rest[r].T @ align[j])
-        have[j] = True
-    lh, rh = _IDX["left_hip"], _IDX["right_hip"]
-    hips = lh in smpl_to_pos and rh in smpl_to_pos
+    return g
+
+
+def _fit_bone_directions(g: np.ndarray, src_pos: np.ndarray, src_rest: np.ndarray, smpl_rest: np.ndarray,
+                         match: _JointMatch, prior_weight: float) -> None:
+    """Step 2b, in place on ``g``: per frame, turn each rotated joint so its SMPL bones point
+    along the source's actual bones (the rest alignment's direction pairs), with the
+    transferred rotation as a weak prior that keeps the twist."""
+    mapped = set(match.pos)
+    for j in sorted(match.rot):
+        b = prior_weight * g[:, j]
+        used = 0
+        for a, c, w in _fit_pairs(j, mapped, match.pos, src_rest, TRANSFER_ONLY):
+            d_src_rest = _mean_pt(src_rest, c, match.pos) - _mean_pt(src_rest, a, match.pos)
+            if np.linalg.norm(d_src_rest) < 0.01:
+                continue
+            u = normalize(_mean_pt(src_pos, c, match.pos, axis=1) - _mean_pt(src_pos, a, match.pos, axis=1))
+            d = normalize(smpl_rest[list(c)].mean(0) - smpl_rest[list(a)].mean(0))
+            b = b + w * u[:, :, None] * d[None, None, :]
+            used += 1
+        if used:
+            g[:, j] = _wahba_batch(b)
+
+
+def _calibrate_twist_and_feet(g, src_pos, smpl_rest, match: _JointMatch, src_fps: float, refine: bool,
+                              calibrate_feet: bool) -> tuple[dict[str, float], dict[str, float]]:
+    """Steps 2d and 2c, in place on ``g``: hinge twist (with ``refine``), foot pitch (with
+    ``calibrate_feet``), then the toes (with ``refine``; after the pitch, so they lie along the
+    final ankle frame). Returns (twist corrections, foot corrections) in degrees."""
+    twist_fix = _calibrate_hinge_twist(g, src_pos, match.pos, smpl_rest, set(match.rot)) if refine else {}
+    foot_fix = _calibrate_feet(g, src_pos, match.pos, smpl_rest, src_fps) if calibrate_feet else {}
     if refine:
-        mapped = set(smpl_to_pos)
-        for j in sorted(smpl_to_rot):
-            pairs = _fit_pairs(j, mapped, smpl_to_pos, src_rest, TRANSFER_ONLY)
-            b = prior_weight * g[:, j]  # the transferred rotation as a weak prior
-            used = 0
-            for a, c, w in pairs:
-                d_src_rest = _mean_pt(src_rest, c, smpl_to_pos) - _mean_pt(src_rest, a, smpl_to_pos)
-                if np.linalg.norm(d_src_rest) < 0.01:
-                    continue
-                u = normalize(_mean_pt(src_pos, c, smpl_to_pos, axis=1) - _mean_pt(src_pos, a, smpl_to_pos, axis=1))
-                d = normalize(smpl_rest[list(c)].mean(0) - smpl_rest[list(a)].mean(0))
-                b = b + w * u[:, :, None] * d[None, None, :]
-                used += 1
-            if used:
-                g[:, j] = _wahba_batch(b)
-    twist_fix = _calibrate_hinge_twist(g, src_pos, smpl_to_pos, smpl_rest, set(smpl_to_rot)) if refine else {}
-    foot_fix = _calibrate_feet(g, src_pos, smpl_to_pos, smpl_rest, src.fps) if calibrate_feet else {}
-    if refine:  # after the feet's pitch: the toes lie along the final ankle frame
-        twist_fix.update(_align_toes(g, set(smpl_to_rot)))
+        twist_fix.update(_align_toes(g, set(match.rot)))
+    return twist_fix, foot_fix
+
+
+def _fill_unmapped(g: np.ndarray, smpl_rest: np.ndarray, match: _JointMatch) -> None:
+    """Step 3, in place on ``g``: a joint without a source rotation between two that have one
+    on a single chain gets their slerp by rest bone length; any other copies its parent's
+    global rotation (identity local), the root the identity."""
     from scenic_usd.body.rotations import matrix_to_quaternion, quaternion_slerp, quaternion_to_matrix
 
-    for j in range(22):
-        if have[j]:
+    t = g.shape[0]
+    have = set(match.rot)
+    for j in range(22):  # parents first: a joint's parent is always filled before it
+        if j in have:
             continue
         p = SMPL22_PARENTS[j]
-        below = _mapped_below(j, set(smpl_to_rot))
-        # unmapped joint on a single chain between two mapped joints: slerp by rest length
-        if p >= 0 and have[p] and len(_SMPL_CHILDREN[j]) == 1 and len(below) == 1:
+        below = _mapped_below(j, set(match.rot))
+        if p >= 0 and p in have and len(_SMPL_CHILDREN[j]) == 1 and len(below) == 1:
             c = below[0]
             l_up = np.linalg.norm(smpl_rest[j] - smpl_rest[p])
             l_down = np.linalg.norm(smpl_rest[c] - smpl_rest[j])
@@ -780,85 +854,101 @@ def retarget(
             g[:, j] = quaternion_to_matrix(quaternion_slerp(q0, q1, np.full(t, w)))
         else:
             g[:, j] = g[:, p] if p >= 0 else np.eye(3)
-        have[j] = True
-    local = global_to_local(np.ascontiguousarray(g))
-    # root: SMPL's hip midpoint goes where the source's (times the leg ratio) is, so the legs
-    # start where the source's start whatever the source calls its root; else the root itself.
-    if hips:
-        src_anchor = 0.5 * (src_pos[:, smpl_to_pos[lh]] + src_pos[:, smpl_to_pos[rh]]) * ratio
-        smpl_anchor_off = 0.5 * (smpl_rest[lh] + smpl_rest[rh])  # from the pelvis, rest axes
-        root = src_anchor - g[:, 0] @ smpl_anchor_off
-    else:
-        src_anchor = src_pos[:, smpl_to_pos[0]] * ratio
-        root = src_anchor.copy()
-    clip = MotionClip(root_pos=root, local_rot=local, fps=src.fps, name=src.name, source=src.source, labels=labels,
-                      meta=dict(src.meta, joint_map=map_name, leg_ratio=ratio, retargeted_from_fps=src.fps,
-                                foot_pitch_correction_deg=foot_fix, hinge_twist_correction_deg=twist_fix))
+        have.add(j)
 
-    # ---- report (at the source rate, before resampling)
+
+def _place_root(g: np.ndarray, src_pos: np.ndarray, smpl_rest: np.ndarray, match: _JointMatch,
+                ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Step 4: the SMPL root path (T, 3), placed so SMPL's hip midpoint goes where the source's
+    (times the leg ratio) is, whatever the source calls its root; without both hips the root
+    follows the source root. Returns (root path, the scaled source anchor)."""
+    lh, rh = _IDX["left_hip"], _IDX["right_hip"]
+    if match.hips:
+        src_anchor = 0.5 * (src_pos[:, match.pos[lh]] + src_pos[:, match.pos[rh]]) * ratio
+        smpl_anchor_off = 0.5 * (smpl_rest[lh] + smpl_rest[rh])  # from the pelvis, rest axes
+        return src_anchor - g[:, 0] @ smpl_anchor_off, src_anchor
+    src_anchor = src_pos[:, match.pos[0]] * ratio
+    return src_anchor.copy(), src_anchor
+
+
+# --------------------------------------------------------------------------- retarget: report
+
+
+def _pose_metrics(root, local, src_pos, src_rest, smpl_rest, src_anchor, align_pelvis, match: _JointMatch,
+                  ratio: float) -> dict:
+    """The report's position numbers at the source rate (before resampling, so no
+    interpolation enters them): joint, rest and per-bone pose errors (module doc)."""
     smpl_pos, _ = forward_kinematics(root, local)
-    smpl_anchor = 0.5 * (smpl_pos[:, lh] + smpl_pos[:, rh]) if hips else smpl_pos[:, 0]
-    src_anchor_r = 0.5 * (src_rest[smpl_to_pos[lh]] + src_rest[smpl_to_pos[rh]]) if hips else src_rest[smpl_to_pos[0]]
-    smpl_anchor_r = 0.5 * (smpl_rest[lh] + smpl_rest[rh]) if hips else smpl_rest[0]
     # joints with a position of their own (not a zero-length copy of their mapped parent); no root
-    ids = [j for j in sorted(smpl_to_pos) if j != 0 and _own_position(j, smpl_to_pos, src_rest)]
-    src_rel = src_pos[:, [smpl_to_pos[j] for j in ids]] * ratio - src_anchor[:, None]
-    smpl_rel = smpl_pos[:, ids] - smpl_anchor[:, None]
-    per_joint = np.linalg.norm(src_rel - smpl_rel, axis=-1).mean(0)
-    # rest error, the source rest pose turned into SMPL's facing by the pelvis alignment
-    rest_rel_src = ((src_rest[[smpl_to_pos[j] for j in ids]] - src_anchor_r) * ratio) @ align[0]
-    rest_err = float(np.linalg.norm(rest_rel_src - (smpl_rest[ids] - smpl_anchor_r), axis=-1).mean())
-    # pose error: per bone, SMPL's bone vector vs the source bone direction at SMPL's length
-    bones = [(rh, lh)] if hips else []
-    for j in ids:
-        p = SMPL22_PARENTS[j]
-        while p > 0 and p not in smpl_to_pos:
-            p = SMPL22_PARENTS[p]
-        if p > 0 and np.linalg.norm(src_rest[smpl_to_pos[j]] - src_rest[smpl_to_pos[p]]) >= 0.01:
-            bones.append((p, j))
+    ids = [j for j in sorted(match.pos) if j != 0 and _own_position(j, match.pos, src_rest)]
+    per_joint, rest_err = _joint_errors(ids, smpl_pos, src_pos, src_rest, smpl_rest, src_anchor, align_pelvis, match,
+                                        ratio)
+    bones = _report_bones(ids, src_rest, match)
     pose_per_bone = []
     for p, j in bones:
         length = np.linalg.norm(smpl_rest[j] - smpl_rest[p])
-        want = normalize(src_pos[:, smpl_to_pos[j]] - src_pos[:, smpl_to_pos[p]]) * length
+        want = normalize(src_pos[:, match.pos[j]] - src_pos[:, match.pos[p]]) * length
         pose_per_bone.append(np.linalg.norm((smpl_pos[:, j] - smpl_pos[:, p]) - want, axis=-1).mean())
-    pose_err = float(np.mean(pose_per_bone)) if pose_per_bone else 0.0
-    pose_names = {f"{SMPL22_NAMES[p]}->{SMPL22_NAMES[j]}": float(e) for (p, j), e in zip(bones, pose_per_bone)}
+    return {
+        "joint_error_m": float(per_joint.mean()),
+        "rest_error_m": rest_err,
+        "pose_error_m": float(np.mean(pose_per_bone)) if pose_per_bone else 0.0,
+        "per_joint_error_m": {SMPL22_NAMES[j]: float(e) for j, e in zip(ids, per_joint)},
+        "per_bone_pose_error_m": {f"{SMPL22_NAMES[p]}->{SMPL22_NAMES[j]}": float(e)
+                                  for (p, j), e in zip(bones, pose_per_bone)},
+    }
 
-    out_fps = src.fps if fps is None else float(fps)
-    if fps is not None:
-        clip = clip.resample(out_fps)
+
+def _joint_errors(ids, smpl_pos, src_pos, src_rest, smpl_rest, src_anchor, align_pelvis, match: _JointMatch,
+                  ratio: float) -> tuple[np.ndarray, float]:
+    """(mean distance per joint over the clip, mean distance at rest): source joints (scaled)
+    vs SMPL joints, both relative to their hip midpoint; at rest the source pose is first
+    turned into SMPL's facing by the pelvis alignment."""
+    lh, rh = _IDX["left_hip"], _IDX["right_hip"]
+    hips = match.hips
+    smpl_anchor = 0.5 * (smpl_pos[:, lh] + smpl_pos[:, rh]) if hips else smpl_pos[:, 0]
+    src_anchor_r = 0.5 * (src_rest[match.pos[lh]] + src_rest[match.pos[rh]]) if hips else src_rest[match.pos[0]]
+    smpl_anchor_r = 0.5 * (smpl_rest[lh] + smpl_rest[rh]) if hips else smpl_rest[0]
+    src_rel = src_pos[:, [match.pos[j] for j in ids]] * ratio - src_anchor[:, None]
+    smpl_rel = smpl_pos[:, ids] - smpl_anchor[:, None]
+    per_joint = np.linalg.norm(src_rel - smpl_rel, axis=-1).mean(0)
+    rest_rel_src = ((src_rest[[match.pos[j] for j in ids]] - src_anchor_r) * ratio) @ align_pelvis
+    rest_err = float(np.linalg.norm(rest_rel_src - (smpl_rest[ids] - smpl_anchor_r), axis=-1).mean())
+    return per_joint, rest_err
+
+
+def _report_bones(ids: list[int], src_rest: np.ndarray, match: _JointMatch) -> list[tuple[int, int]]:
+    """The (parent, child) SMPL joint pairs the pose error measures: the hip line, and each
+    joint of ``ids`` from its nearest mapped ancestor (not the root) when the source bone is
+    at least 1 cm long."""
+    bones = [(_IDX["right_hip"], _IDX["left_hip"])] if match.hips else []
+    for j in ids:
+        p = SMPL22_PARENTS[j]
+        while p > 0 and p not in match.pos:
+            p = SMPL22_PARENTS[p]
+        if p > 0 and np.linalg.norm(src_rest[match.pos[j]] - src_rest[match.pos[p]]) >= 0.01:
+            bones.append((p, j))
+    return bones
+
+
+def _foot_metrics(clip: MotionClip, src_pos, src_fps: float, out_fps: float, match: _JointMatch, ratio: float,
+                  compute_contacts: bool) -> dict:
+    """Foot skate of source and SMPL (cm per output frame) and the contact fraction, NaN
+    unless all four foot points are mapped. Contacts come once from the scaled, resampled
+    source feet and serve both, so the two skate numbers compare; with ``compute_contacts``
+    the clip's own contacts are computed on the SMPL feet (in place)."""
     feet_ids = [SMPL22_NAMES.index(n) for n in _FEET]
-    skate_src = skate_smpl = contact_frac = float("nan")
-    if all(f in smpl_to_pos for f in feet_ids):
-        from scenic_usd.motion.contacts import foot_contacts
+    if not all(f in match.pos for f in feet_ids):
+        return {"skate_src_cm": float("nan"), "skate_smpl_cm": float("nan"), "contact_fraction": float("nan")}
+    from scenic_usd.motion.contacts import foot_contacts
 
-        src_feet = src_pos[:, [smpl_to_pos[f] for f in feet_ids]] * ratio
-        src_t, new_t = resample_times(t, src.fps, out_fps)
-        src_feet_rs = np.stack([[np.interp(new_t, src_t, src_feet[:, k, d]) for d in range(3)] for k in range(4)])
-        src_feet_rs = src_feet_rs.transpose(2, 0, 1)  # (T', 4, 3)
-        smpl_feet = clip.global_positions()[:, feet_ids]
-        cts = foot_contacts(src_feet_rs, out_fps, heights="auto")  # the source's own joint heights
-        skate_src = foot_skate_cm(src_feet_rs, cts)
-        skate_smpl = foot_skate_cm(smpl_feet, cts)
-        contact_frac = float(cts.mean())
-        if compute_contacts:
-            clip.contacts = foot_contacts(smpl_feet, out_fps)
-    report = RetargetReport(
-        joint_map=map_name,
-        leg_ratio=ratio,
-        joint_error_m=float(per_joint.mean()),
-        rest_error_m=rest_err,
-        pose_error_m=pose_err,
-        skate_src_cm=skate_src,
-        skate_smpl_cm=skate_smpl,
-        contact_fraction=contact_frac,
-        per_joint_error_m={SMPL22_NAMES[j]: float(e) for j, e in zip(ids, per_joint)},
-        per_bone_pose_error_m=pose_names,
-        fps_in=src.fps,
-        fps_out=out_fps,
-        frames_in=t,
-        frames_out=clip.num_frames,
-    )
-    clip.meta["retarget"] = report.summary()
-    return clip, report
-
+    src_feet = src_pos[:, [match.pos[f] for f in feet_ids]] * ratio
+    src_t, new_t = resample_times(src_pos.shape[0], src_fps, out_fps)
+    src_feet_rs = np.stack([[np.interp(new_t, src_t, src_feet[:, k, d]) for d in range(3)] for k in range(4)])
+    src_feet_rs = src_feet_rs.transpose(2, 0, 1)  # (T', 4, 3)
+    smpl_feet = clip.global_positions()[:, feet_ids]
+    cts = foot_contacts(src_feet_rs, out_fps, heights="auto")  # the source's own joint heights
+    if compute_contacts:
+        clip.contacts = foot_contacts(smpl_feet, out_fps)
+    return {"skate_src_cm": foot_skate_cm(src_feet_rs, cts), "skate_smpl_cm": foot_skate_cm(smpl_feet, cts),
+            "contact_fraction": float(cts.mean())}

@@ -26,20 +26,22 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd, UsdGeom, UsdSemantics, UsdSkel, Vt
 
+from scenic_usd.body.skeleton import FOOT_JOINT_NAMES
 from scenic_usd.errors import InputError
 from scenic_usd.geometry import triangulate
 from scenic_usd.goal import Goal
 from scenic_usd.stage.character import CharacterStart, character_prim, read_character
 from scenic_usd.stage.contract import StageFrame, open_stage
 from scenic_usd.stage.goals import read_goals
+from scenic_usd.stage.motion_layers import sample_name
+from scenic_usd.stage.summary import MOTION_VARIANT_SET
 from scenic_usd.stage.surface import scene_point_prims
 
 from .palette import class_color, class_group
 
-MOTION_VARIANT_SET = "motionSample"  # = scenic_usd.stage.summary.MOTION_VARIANT_SET
 CONTACT_ATTR = "scenic:motion:footContacts"
 # Order of the four contact values (schemas/README.md): left heel, right heel, left toe, right toe.
-CONTACT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")
+CONTACT_JOINTS = FOOT_JOINT_NAMES
 DEFAULT_SCENE_COLOR = (0.7, 0.7, 0.7)
 DEFAULT_BODY_COLOR = (0.35, 0.55, 0.85)
 # Above this many scene triangles in total, meshes are decimated (quadric decimation) for the
@@ -48,10 +50,6 @@ MAX_SCENE_TRIANGLES = 400_000
 MAX_CLOUD_POINTS = 1_000_000
 SEMANTIC_TAXONOMIES = ("class", "mpcat40")  # the labels that name a class, preferred first
 SEMANTIC_FAMILY = "semantics"  # the GeomSubset family that carries labels (schemas/README.md)
-
-
-def sample_name(k: int) -> str:
-    return f"sample_{k:03d}"
 
 
 @dataclass

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, Vt
+from pxr import Kind, Sdf, Tf, Usd, UsdGeom, Vt
 
 import scenic_usd
 from scenic_usd.converters.base import CONVERTER_VERSION, MeshPart, PointCloud, SceneData
@@ -22,10 +22,12 @@ from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage import scene as stage_scene
 from scenic_usd.stage.character import CharacterStart, define_character
 from scenic_usd.stage.contract import SCENE, create_stage, save_stage
+from scenic_usd.stage.prims import child_name, define_mesh, define_points
 
 GEOMETRY = SCENE.AppendChild("Geometry")
 REFERENCE_MOTIONS = SCENE.AppendChild("ReferenceMotions")
 DEFAULT_CELL_M = 0.05
+DEFAULT_SCENE_COLOR = (0.7, 0.7, 0.7)  # displayColor of a part without colours
 
 
 @dataclass
@@ -143,9 +145,9 @@ def _author_scene(stage: Usd.Stage, data: SceneData, options: WriteOptions, out_
     UsdGeom.Scope.Define(stage, GEOMETRY)
     names: set[str] = set()
     for m in data.meshes:
-        _author_mesh(stage, GEOMETRY.AppendChild(_unique(m.name, names)), m)
+        _author_mesh(stage, GEOMETRY.AppendChild(child_name(m.name, used=names)), m)
     for c in data.clouds:
-        _author_points(stage, GEOMETRY.AppendChild(_unique(c.name, names)), c)
+        _author_points(stage, GEOMETRY.AppendChild(child_name(c.name, used=names)), c)
     if data.texts:
         stage_scene.author_texts(
             scene_prim,
@@ -157,7 +159,7 @@ def _author_scene(stage: Usd.Stage, data: SceneData, options: WriteOptions, out_
         UsdGeom.Scope.Define(stage, REFERENCE_MOTIONS)
         motion_names: set[str] = set()
         for mo in data.motions:
-            prim = UsdGeom.Scope.Define(stage, REFERENCE_MOTIONS.AppendChild(_unique(mo.name, motion_names))).GetPrim()
+            prim = UsdGeom.Scope.Define(stage, REFERENCE_MOTIONS.AppendChild(child_name(mo.name, used=motion_names))).GetPrim()
             prim.CreateAttribute("scenic:ref:fps", Sdf.ValueTypeNames.Float).Set(float(mo.fps))
             prim.CreateAttribute("scenic:ref:name", Sdf.ValueTypeNames.String).Set(mo.name)
             for key, arr in sorted(mo.arrays.items()):
@@ -207,7 +209,7 @@ def _author_reference_animations(stage: Usd.Stage, data: SceneData, rotation: np
     longest = 0
     names: set[str] = set()
     for mo in data.motions:
-        path = REFERENCE_MOTIONS.AppendChild(_unique(mo.name, names))
+        path = REFERENCE_MOTIONS.AppendChild(child_name(mo.name, used=names))
         clip = reference_clip(mo, rotation, scale)
         if clip is None:
             continue
@@ -218,72 +220,34 @@ def _author_reference_animations(stage: Usd.Stage, data: SceneData, rotation: np
     return longest
 
 
-
-
 def _author_mesh(stage: Usd.Stage, path: Sdf.Path, m: MeshPart) -> None:
-    mesh = UsdGeom.Mesh.Define(stage, path)
-    pts = np.ascontiguousarray(m.points, dtype=np.float32)
-    vt_points = Vt.Vec3fArray.FromNumpy(pts)
-    vt_counts = Vt.IntArray.FromNumpy(np.ascontiguousarray(m.face_counts, np.int32))
-    vt_indices = Vt.IntArray.FromNumpy(np.ascontiguousarray(m.face_indices, np.int32))
-    mesh.CreatePointsAttr().Set(vt_points)
-    mesh.CreateFaceVertexCountsAttr().Set(vt_counts)
-    mesh.CreateFaceVertexIndicesAttr().Set(vt_indices)
-    mesh.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
-    mesh.CreateOrientationAttr().Set(UsdGeom.Tokens.rightHanded)
-    mesh.CreateDoubleSidedAttr().Set(False)
-    mesh.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+    pts = np.ascontiguousarray(m.points, dtype=np.float32)  # normals from the points USD stores
     normals = m.normals if m.normals is not None else vertex_normals(pts, m.face_counts, m.face_indices)
-    mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, np.float32)))
-    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    _author_color(mesh, m.colors, len(pts))
+    color = DEFAULT_SCENE_COLOR if m.colors is None else m.colors
+    mesh = define_mesh(stage, path, pts, m.face_counts, m.face_indices, normals=normals, display_color=color)
     stage_scene.author_labels(mesh.GetPrim(), m.labels)
     if m.subsets:
         names: set[str] = set()
         for s in m.subsets:
             subset = UsdGeom.Subset.CreateGeomSubset(
-                mesh, _unique(s.name, names), UsdGeom.Tokens.face,
+                mesh, child_name(s.name, used=names), UsdGeom.Tokens.face,
                 Vt.IntArray.FromNumpy(np.ascontiguousarray(s.face_indices, np.int32)), "semantics",
                 UsdGeom.Tokens.nonOverlapping)
             stage_scene.author_labels(subset.GetPrim(), s.labels)
     # From here on the part refers to USD's copy (zero-copy views), so ours can be freed: the
     # peak memory of a conversion stays near one copy of the mesh.
-    m.points, m.face_counts, m.face_indices = np.asarray(vt_points), np.asarray(vt_counts), np.asarray(vt_indices)
+    m.points = np.asarray(mesh.GetPointsAttr().Get())
+    m.face_counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+    m.face_indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
     m.normals = m.colors = None
     m.subsets = []
 
 
 def _author_points(stage: Usd.Stage, path: Sdf.Path, c: PointCloud) -> None:
-    points = UsdGeom.Points.Define(stage, path)
-    pts = np.ascontiguousarray(c.points, dtype=np.float32)
-    vt_points = Vt.Vec3fArray.FromNumpy(pts)
-    points.CreatePointsAttr().Set(vt_points)
-    points.CreateWidthsAttr().Set(Vt.FloatArray([float(c.width)]))
-    points.SetWidthsInterpolation(UsdGeom.Tokens.constant)
-    points.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
-    _author_color(points, c.colors, len(pts))
+    color = DEFAULT_SCENE_COLOR if c.colors is None else c.colors
+    points = define_points(stage, path, c.points, width=c.width, display_color=color)
     stage_scene.author_labels(points.GetPrim(), c.labels)
-    c.points, c.colors = np.asarray(vt_points), None  # a view of USD's copy (see _author_mesh)
-
-
-def _author_color(gprim: UsdGeom.Gprim, colors: np.ndarray | None, n: int) -> None:
-    primvar = gprim.CreateDisplayColorPrimvar()
-    if colors is None:
-        primvar.Set(Vt.Vec3fArray([Gf.Vec3f(0.7, 0.7, 0.7)]))
-        primvar.SetInterpolation(UsdGeom.Tokens.constant)
-    else:
-        primvar.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(colors, dtype=np.float32).reshape(n, 3)))
-        primvar.SetInterpolation(UsdGeom.Tokens.vertex)
-
-
-def _unique(name: str, used: set[str]) -> str:
-    base = Tf.MakeValidIdentifier(name or "part")
-    candidate, i = base, 1
-    while candidate in used:
-        candidate = f"{base}_{i}"
-        i += 1
-    used.add(candidate)
-    return candidate
+    c.points, c.colors = np.asarray(points.GetPointsAttr().Get()), None  # a view of USD's copy (see _author_mesh)
 
 
 def _bounds(data: SceneData) -> tuple[np.ndarray, np.ndarray]:

@@ -31,12 +31,14 @@ from scenic_usd.body.skeleton import SMPL22, Skeleton
 from scenic_usd.stage import scene as stage_scene
 from scenic_usd.stage.apischemas import apply_api, schema_attr, set_attr
 from scenic_usd.stage.contract import FPS, author_root_metadata, export_layer
+from scenic_usd.stage.prims import define_mesh
 
 CHARACTER_ROOT = Sdf.Path("/Character")
 SKEL_ROOT = CHARACTER_ROOT.AppendChild("Motion")
 SKELETON = SKEL_ROOT.AppendChild("Skeleton")
 ANIMATION = SKEL_ROOT.AppendChild("Animation")
 BODY = SKEL_ROOT.AppendChild("Body")
+BODY_COLOR = (0.35, 0.55, 0.85)  # displayColor of the skinned body
 
 MOTION_API = "ScenicMotionAPI"
 TEXT_API = stage_scene.TEXT_API
@@ -165,15 +167,8 @@ def author_skel_motion(
         joint_w = np.ones_like(joint_idx, dtype=np.float32)
     else:
         verts, faces, joint_idx, joint_w = mesh_override
-    mesh = UsdGeom.Mesh.Define(stage, body_path)
-    mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(verts, np.float32)))
-    mesh.CreateFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(faces)))
-    mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(faces.reshape(-1), np.int32)))
-    mesh.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
-    mesh.CreateOrientationAttr().Set(UsdGeom.Tokens.rightHanded)
-    mesh.CreateDoubleSidedAttr().Set(False)
-    mesh.CreateExtentAttr()  # time-sampled below, from the posed body
-    mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.35, 0.55, 0.85)]))
+    mesh = define_mesh(stage, body_path, verts, np.full(len(faces), 3, np.int32), np.asarray(faces).reshape(-1),
+                       display_color=BODY_COLOR, animated_extent=True)  # extent time-sampled below, from the posed body
     mesh_binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     mesh_binding.CreateSkeletonRel().SetTargets([skel_path])
     k = joint_idx.shape[1]

@@ -354,20 +354,118 @@ def train(
             dist.destroy_process_group()
 
 
+@dataclass(eq=False)
+class _Run:
+    """One training process's state: configs, data, bundle, model, optimiser and progress."""
+
+    out: Path
+    tcfg: TrainConfig
+    mcfg: DenoiserConfig
+    device: torch.device
+    rank: int
+    world: int
+    train_data: MotionWindows
+    test_data: MotionWindows | None
+    schedule: NoiseSchedule
+    normalizer: Normalizer
+    bundle: ModelBundle
+    text_train: torch.Tensor
+    text_test: torch.Tensor | None
+    model: Denoiser
+    net: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
+    ema: dict[str, torch.Tensor]
+    opt: torch.optim.Optimizer
+    step: int = 0
+    loss_avg: float | None = None
+
+
 def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, rank, world, local_rank) -> dict:
+    """``train`` in one process: set up (or resume), step to ``tcfg.steps`` with logging and
+    checkpoints, then export and evaluate the EMA model (rank 0)."""
     from tqdm import tqdm
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    run = _set_up(data_dir, out, config_overrides, resume, text_encoder, rank, world, local_rank)
+    tcfg, bsz = run.tcfg, run.tcfg.batch_size
+    order = _BatchOrder(run.train_data, bsz, tcfg.seed, rank, world)
+    if rank == 0:
+        _write_run_json(run, data_dir)
+    log = open(out / "log.jsonl", "a") if rank == 0 else None
+    bar = tqdm(total=tcfg.steps, initial=run.step, disable=not progress or rank != 0, unit="it", dynamic_ncols=True,
+               desc="train")
+    t0 = time.perf_counter()
+    start_step = run.step
+    last = {}
+    try:
+        while run.step < tcfg.steps:
+            epoch, idx = order.at(run.step)
+            lr, last = _train_step(run, idx)
+            elapsed = time.perf_counter() - t0
+            wps = (run.step - start_step) * bsz * world / max(elapsed, 1e-9)
+            bar.update(1)
+            bar.set_postfix(loss=f"{run.loss_avg:.4f}", lr=f"{lr:.1e}", win_s=f"{wps:.0f}", refresh=False)
+            if log is not None and (run.step % tcfg.log_every == 0 or run.step == tcfg.steps):
+                _log_step(log, run, epoch, lr, last, elapsed, wps)
+            if run.step % tcfg.checkpoint_every == 0 or run.step == tcfg.steps:
+                _checkpoint(run, epoch)
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+    elapsed = time.perf_counter() - t0
+    done = run.step - start_step
+    metrics = {
+        "steps": run.step, "steps_this_run": done, "seconds": elapsed,
+        "it_per_s": done / elapsed if elapsed > 0 else 0.0,
+        "windows_per_s": done * bsz * world / elapsed if elapsed > 0 else 0.0,
+        "train_loss": run.loss_avg, "last": last, "parameters": count_parameters(run.model), "world_size": world,
+    }
+    if rank == 0:
+        metrics.update(_export(run))
+    if world > 1:
+        dist.barrier()
+    return metrics
+
+
+# --------------------------------------------------------------------------- train: set-up
+
+
+def _set_up(data_dir, out: Path, config_overrides, resume, text_encoder, rank, world, local_rank) -> _Run:
+    """Everything before the first step, in an order that fixes the RNG draws (the model's
+    initial weights come after the seeding and the data set-up); on resume the newest
+    checkpoint's configs, weights, optimiser, step and RNG state."""
+    tcfg, mcfg, ckpt_path, ckpt = _run_configs(out, config_overrides, resume)
+    device = _set_up_process(tcfg, rank, world, local_rank)
+    train_data, test_data = _load_splits(data_dir, tcfg, mcfg)
+    cache = _text_cache(out, train_data, test_data, text_encoder, rank, world)
+    schedule = NoiseSchedule(mcfg.diffusion_steps).to(device)
+    bundle, normalizer, text_train, text_test = _model_bundle(ckpt_path if ckpt is not None else None, train_data,
+                                                              test_data, cache, tcfg, mcfg, schedule, device)
+    model, ema, opt = _model_and_optimizer(mcfg, tcfg, device, ckpt)
+    step, loss_avg = _restore_progress(ckpt, opt, tcfg, rank, device)
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    return _Run(out, tcfg, mcfg, device, rank, world, train_data, test_data, schedule, normalizer, bundle, text_train,
+                text_test, model, net, ema, opt, step, loss_avg)
+
+
+def _run_configs(out: Path, config_overrides, resume: bool):
+    """(TrainConfig, DenoiserConfig, checkpoint path, checkpoint): a resumed run keeps its saved
+    configs (model fields fixed by the weights) with the overrides' training fields on top."""
     t_over, m_over = split_overrides(config_overrides)
     ckpt_path = latest_checkpoint(out) if resume else None
     ckpt = load_checkpoint(ckpt_path) if ckpt_path is not None else None
     if ckpt is not None:
-        tcfg = TrainConfig(**{**ckpt["state"]["train"], **t_over})
-        mcfg = DenoiserConfig.from_dict(ckpt["state"]["model"])
-    else:
-        tcfg = TrainConfig(**t_over)
-        mcfg = DenoiserConfig(**m_over)
+        return TrainConfig(**{**ckpt["state"]["train"], **t_over}), DenoiserConfig.from_dict(ckpt["state"]["model"]), \
+            ckpt_path, ckpt
+    return TrainConfig(**t_over), DenoiserConfig(**m_over), ckpt_path, None
+
+
+def _set_up_process(tcfg: TrainConfig, rank: int, world: int, local_rank: int) -> torch.device:
+    """This process's device, thread count and seeds (torch per rank, so dropout masks differ
+    between ranks; numpy the same everywhere)."""
     if tcfg.device.startswith("cuda"):
         device = torch.device(f"cuda:{local_rank}" if world > 1 else tcfg.device)
         torch.cuda.set_device(device)
@@ -377,7 +475,12 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
         torch.set_num_threads(tcfg.num_threads)
     torch.manual_seed(tcfg.seed * 1000 + rank)
     np.random.seed(tcfg.seed)
+    return device
 
+
+def _load_splits(data_dir, tcfg: TrainConfig, mcfg: DenoiserConfig) -> tuple[MotionWindows, MotionWindows | None]:
+    """The train split and the test split (None when the data set has none), checked against
+    the model's window length."""
     train_data = MotionWindows(data_dir, "train", tcfg.max_windows or None)
     test_dir = Path(data_dir) / "test"
     test_data = MotionWindows(data_dir, "test", tcfg.eval_windows or None) if any(test_dir.glob("shard_*.npz")) else None
@@ -385,18 +488,29 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
         raise InputError(data_dir, "the train split has no windows")
     if train_data.window != mcfg.n_frames:
         raise InputError(data_dir, f"windows have {train_data.window} frames, the model expects {mcfg.n_frames}")
+    return train_data, test_data
 
-    # -- text embeddings: computed once on rank 0, cached in the run folder
+
+def _text_cache(out: Path, train_data, test_data, text_encoder, rank: int, world: int) -> TextEmbeddingCache:
+    """Raw embeddings of every dataset text, computed once by rank 0 into the run folder (the
+    other ranks wait, then read it), so a resumed run never calls the encoder again."""
     cache_path = out / "text_cache.npz"
     all_texts = train_data.texts + (test_data.texts if test_data is not None else [])
     if rank == 0:
         TextEmbeddingCache(text_encoder, cache_path).get(all_texts)
     if world > 1:
         dist.barrier()
-    cache = TextEmbeddingCache(text_encoder, cache_path)
-    schedule = NoiseSchedule(mcfg.diffusion_steps).to(device)
+    return TextEmbeddingCache(text_encoder, cache_path)
 
-    if ckpt is not None:
+
+def _model_bundle(ckpt_path, train_data, test_data, cache, tcfg: TrainConfig, mcfg: DenoiserConfig,
+                  schedule: NoiseSchedule, device):
+    """(bundle, normalizer, train text table, test text table), the last three on ``device``.
+
+    A resumed run reuses its checkpoint's normaliser and text PCA (refitting would change the
+    features under the trained weights); a new run fits them on the train split. The export's
+    guidance scale and standing seed are set afresh either way."""
+    if ckpt_path is not None:
         from scenic_usd.model.bundle import load_model
 
         _, bundle = load_model(ckpt_path)
@@ -416,8 +530,12 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
     bundle.cfg_scale = float(tcfg.cfg_scale)
     bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)  # recomputed: the rule may be newer than the run
     normalizer = normalizer.to(device)
-    text_train, text_test = text_train.to(device), (text_test.to(device) if text_test is not None else None)
+    return bundle, normalizer, text_train.to(device), (text_test.to(device) if text_test is not None else None)
 
+
+def _model_and_optimizer(mcfg: DenoiserConfig, tcfg: TrainConfig, device, ckpt: dict | None):
+    """(model, EMA weights, AdamW): fresh, or the checkpoint's raw and EMA weights. Biases,
+    norms and the learned position/role tables get no weight decay."""
     model = Denoiser(mcfg).to(device)
     if ckpt is not None:
         model.load_state_dict(ckpt["raw"])
@@ -429,117 +547,136 @@ def _train(data_dir, out_dir, config_overrides, resume, text_encoder, progress, 
         (no_decay if p.dim() < 2 or name in ("pos", "role", "extra_pos") else decay).append(p)
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": tcfg.weight_decay},
                              {"params": no_decay, "weight_decay": 0.0}], lr=tcfg.lr)
-    step = 0
-    loss_avg = None
-    if ckpt is not None:
-        opt.load_state_dict(ckpt["optimizer"])
-        step = int(ckpt["state"]["step"])
-        loss_avg = ckpt["state"].get("loss_avg")
-        rs = ckpt["rng"].get(f"torch.{rank}")
-        if rs is not None:
-            torch.set_rng_state(rs)
+    return model, ema, opt
+
+
+def _restore_progress(ckpt: dict | None, opt, tcfg: TrainConfig, rank: int, device) -> tuple[int, float | None]:
+    """(step, loss average) to start from; on resume also the optimiser and this rank's RNG
+    state, so the resumed steps draw what the uninterrupted run would have (a checkpoint from
+    a smaller world has no state for this rank: it gets a seed derived from the step)."""
+    if ckpt is None:
+        return 0, None
+    opt.load_state_dict(ckpt["optimizer"])
+    step = int(ckpt["state"]["step"])
+    rs = ckpt["rng"].get(f"torch.{rank}")
+    if rs is not None:
+        torch.set_rng_state(rs)
+    else:
+        torch.manual_seed(tcfg.seed * 1000 + rank + 7919 * step)
+    cs = ckpt["rng"].get(f"cuda.{rank}")
+    if cs is not None and device.type == "cuda":
+        torch.cuda.set_rng_state(cs, device)
+    return step, ckpt["state"].get("loss_avg")
+
+
+def _write_run_json(run: _Run, data_dir) -> None:
+    """``<out>/run.json``: this run's configs and size (rewritten on every start)."""
+    info = {"train": asdict(run.tcfg), "model": run.mcfg.to_dict(), "data": str(data_dir), "world_size": run.world,
+            "train_windows": len(run.train_data), "parameters": count_parameters(run.model)}
+    (run.out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+
+
+class _BatchOrder:
+    """This rank's window indices per step: epoch ``step // steps_per_epoch`` of a
+    ``DistributedSampler(seed, epoch)`` cut into batches, so the order is a function of the
+    step alone and a resumed run replays the same batches. One epoch's order is cached."""
+
+    def __init__(self, data: MotionWindows, batch_size: int, seed: int, rank: int, world: int):
+        self.sampler = DistributedSampler(data, num_replicas=world, rank=rank, shuffle=True, seed=seed, drop_last=True)
+        self.bsz = batch_size
+        self.steps_per_epoch = max(1, len(self.sampler) // batch_size)
+        self._epoch: tuple[int, list[np.ndarray]] | None = None
+
+    def batches_of(self, epoch: int) -> list[np.ndarray]:
+        self.sampler.set_epoch(epoch)
+        order = np.asarray(list(self.sampler), dtype=np.int64)
+        if len(order) < self.bsz:  # fewer windows than one batch: repeat them
+            order = np.resize(order, self.bsz)
+        return [order[i * self.bsz:(i + 1) * self.bsz] for i in range(self.steps_per_epoch)]
+
+    def at(self, step: int) -> tuple[int, np.ndarray]:
+        """(epoch, window indices) of a step."""
+        epoch, j = divmod(step, self.steps_per_epoch)
+        if self._epoch is None or self._epoch[0] != epoch:
+            self._epoch = (epoch, self.batches_of(epoch))
+        return epoch, self._epoch[1][j]
+
+
+# --------------------------------------------------------------------------- train: steps
+
+
+def _train_step(run: _Run, idx: np.ndarray) -> tuple[float, dict]:
+    """One optimiser step on windows ``idx`` (advances ``run.step``, the EMA and the loss
+    average). Returns (learning rate, the step's loss terms over the global batch and grad norm)."""
+    tcfg = run.tcfg
+    run.net.train()
+    batch = run.train_data.batch(idx, run.device)
+    lr = _lr_at(run.step, tcfg)
+    for gr in run.opt.param_groups:
+        gr["lr"] = lr
+    terms = window_loss(run.net, batch, run.mcfg, tcfg, run.normalizer, run.schedule, run.text_train,
+                        generator=step_generator(tcfg.seed, run.step), shard=(run.rank, run.world))
+    run.opt.zero_grad(set_to_none=True)
+    terms["loss"].backward()
+    gnorm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tcfg.grad_clip)
+    run.opt.step()
+    run.step += 1
+    _update_ema(run.ema, run.model, run.step, tcfg.ema_decay)
+    lv, lx0, lfk = _global_loss_terms(terms, run.world)
+    run.loss_avg = lv if run.loss_avg is None else 0.98 * run.loss_avg + 0.02 * lv
+    return lr, {"loss": lv, "x0": lx0, "fk": lfk, "grad_norm": float(gnorm)}
+
+
+@torch.no_grad()
+def _update_ema(ema: dict[str, torch.Tensor], model, step: int, decay: float) -> None:
+    """EMA of the weights after ``step`` steps, with the (1 + s) / (10 + s) warm-up so the early
+    average is not dominated by the random initialisation; buffers that are not floats are copied."""
+    d = min(decay, (1 + step) / (10 + step))
+    for name, v in model.state_dict().items():
+        if v.dtype.is_floating_point:
+            ema[name].mul_(d).add_(v.detach(), alpha=1 - d)
         else:
-            torch.manual_seed(tcfg.seed * 1000 + rank + 7919 * step)
-        cs = ckpt["rng"].get(f"cuda.{rank}")
-        if cs is not None and device.type == "cuda":
-            torch.cuda.set_rng_state(cs, device)
-    net = model
+            ema[name].copy_(v)
+
+
+def _global_loss_terms(terms: dict, world: int) -> list[float]:
+    """[loss, x0, fk] of the global batch: the ranks' means over equal shares, averaged."""
+    logged = torch.stack([terms["loss"].detach(), terms["x0"].detach(), terms["fk"].detach()])
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        dist.all_reduce(logged)
+        logged /= world
+    return logged.tolist()
 
-    sampler = DistributedSampler(train_data, num_replicas=world, rank=rank, shuffle=True, seed=tcfg.seed, drop_last=True)
-    per_rank = len(sampler)
-    bsz = tcfg.batch_size
-    steps_per_epoch = max(1, per_rank // bsz)
 
-    def batches_of(epoch: int) -> list[np.ndarray]:
-        sampler.set_epoch(epoch)
-        order = np.asarray(list(sampler), dtype=np.int64)
-        if len(order) < bsz:
-            order = np.resize(order, bsz)
-        return [order[i * bsz:(i + 1) * bsz] for i in range(steps_per_epoch)]
+def _log_step(log, run: _Run, epoch: int, lr: float, last: dict, elapsed: float, wps: float) -> None:
+    """One ``log.jsonl`` line (rank 0)."""
+    log.write(json.dumps({"step": run.step, "epoch": epoch, "lr": lr, "loss_avg": run.loss_avg, **last,
+                          "elapsed_s": round(elapsed, 2), "windows_per_s": round(wps, 1)}) + "\n")
+    log.flush()
 
-    if rank == 0:
-        run = {"train": asdict(tcfg), "model": mcfg.to_dict(), "data": str(data_dir), "world_size": world,
-               "train_windows": len(train_data), "parameters": count_parameters(model)}
-        (out / "run.json").write_text(json.dumps(run, indent=2) + "\n")
-    log = open(out / "log.jsonl", "a") if rank == 0 else None
-    bar = tqdm(total=tcfg.steps, initial=step, disable=not progress or rank != 0, unit="it", dynamic_ncols=True,
-               desc="train")
-    t0 = time.perf_counter()
-    start_step = step
-    last = {}
-    epoch_cache: tuple[int, list] | None = None
-    try:
-        while step < tcfg.steps:
-            net.train()
-            epoch, j = divmod(step, steps_per_epoch)
-            if epoch_cache is None or epoch_cache[0] != epoch:
-                epoch_cache = (epoch, batches_of(epoch))
-            batch = train_data.batch(epoch_cache[1][j], device)
-            lr = _lr_at(step, tcfg)
-            for gr in opt.param_groups:
-                gr["lr"] = lr
-            terms = window_loss(net, batch, mcfg, tcfg, normalizer, schedule, text_train,
-                                generator=step_generator(tcfg.seed, step), shard=(rank, world))
-            opt.zero_grad(set_to_none=True)
-            terms["loss"].backward()
-            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-            opt.step()
-            step += 1
-            d = min(tcfg.ema_decay, (1 + step) / (10 + step))
-            with torch.no_grad():
-                for name, v in model.state_dict().items():
-                    if v.dtype.is_floating_point:
-                        ema[name].mul_(d).add_(v.detach(), alpha=1 - d)
-                    else:
-                        ema[name].copy_(v)
-            logged = torch.stack([terms["loss"].detach(), terms["x0"].detach(), terms["fk"].detach()])
-            if world > 1:  # the global batch's loss: the ranks' means over equal shares, averaged
-                dist.all_reduce(logged)
-                logged /= world
-            lv, lx0, lfk = logged.tolist()
-            loss_avg = lv if loss_avg is None else 0.98 * loss_avg + 0.02 * lv
-            last = {"loss": lv, "x0": lx0, "fk": lfk, "grad_norm": float(gnorm)}
-            elapsed = time.perf_counter() - t0
-            wps = (step - start_step) * bsz * world / max(elapsed, 1e-9)
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss_avg:.4f}", lr=f"{lr:.1e}", win_s=f"{wps:.0f}", refresh=False)
-            if log is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):
-                log.write(json.dumps({"step": step, "epoch": epoch, "lr": lr, "loss_avg": loss_avg, **last,
-                                      "elapsed_s": round(elapsed, 2), "windows_per_s": round(wps, 1)}) + "\n")
-                log.flush()
-            if step % tcfg.checkpoint_every == 0 or step == tcfg.steps:
-                rng = _rng_states(world, device)
-                if rank == 0:
-                    bundle.info = {"step": step, "loss_avg": loss_avg, "train_windows": len(train_data)}
-                    save_checkpoint(out, step, model, ema, opt, bundle,
-                                    {"train": asdict(tcfg), "model": mcfg.to_dict(), "epoch": epoch, "loss_avg": loss_avg},
-                                    rng, keep=tcfg.keep_checkpoints)
-                if world > 1:
-                    dist.barrier()
-    finally:
-        bar.close()
-        if log is not None:
-            log.close()
-    elapsed = time.perf_counter() - t0
-    done = step - start_step
-    metrics = {
-        "steps": step, "steps_this_run": done, "seconds": elapsed,
-        "it_per_s": done / elapsed if elapsed > 0 else 0.0,
-        "windows_per_s": done * bsz * world / elapsed if elapsed > 0 else 0.0,
-        "train_loss": loss_avg, "last": last, "parameters": count_parameters(model), "world_size": world,
-    }
-    if rank == 0:
-        ema_model = Denoiser(mcfg).to(device)
-        ema_model.load_state_dict(ema)
-        bundle.info = {"step": step, "loss_avg": loss_avg, "train_windows": len(train_data)}
-        folder = save_model(out / "model", ema_model, bundle)
-        metrics["model_dir"] = str(folder)
-        metrics["model_bytes"] = (folder / "model.safetensors").stat().st_size
-        if test_data is not None and len(test_data):
-            metrics["test"] = evaluate(ema_model, test_data, mcfg, tcfg, normalizer, schedule, text_test, device,
-                                       tcfg.eval_windows)
-    if world > 1:
+
+def _checkpoint(run: _Run, epoch: int) -> None:
+    """Save a checkpoint (rank 0) with every rank's RNG state; all ranks take part in the gather."""
+    rng = _rng_states(run.world, run.device)
+    if run.rank == 0:
+        run.bundle.info = {"step": run.step, "loss_avg": run.loss_avg, "train_windows": len(run.train_data)}
+        save_checkpoint(run.out, run.step, run.model, run.ema, run.opt, run.bundle,
+                        {"train": asdict(run.tcfg), "model": run.mcfg.to_dict(), "epoch": epoch,
+                         "loss_avg": run.loss_avg},
+                        rng, keep=run.tcfg.keep_checkpoints)
+    if run.world > 1:
         dist.barrier()
+
+
+def _export(run: _Run) -> dict:
+    """Write ``<out>/model/`` from the EMA weights (what sampling uses) and evaluate it on the
+    test split. Returns the metrics it adds (model folder and size, test loss terms)."""
+    ema_model = Denoiser(run.mcfg).to(run.device)
+    ema_model.load_state_dict(run.ema)
+    run.bundle.info = {"step": run.step, "loss_avg": run.loss_avg, "train_windows": len(run.train_data)}
+    folder = save_model(run.out / "model", ema_model, run.bundle)
+    metrics = {"model_dir": str(folder), "model_bytes": (folder / "model.safetensors").stat().st_size}
+    if run.test_data is not None and len(run.test_data):
+        metrics["test"] = evaluate(ema_model, run.test_data, run.mcfg, run.tcfg, run.normalizer, run.schedule,
+                                   run.text_test, run.device, run.tcfg.eval_windows)
     return metrics

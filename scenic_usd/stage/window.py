@@ -1,8 +1,9 @@
-"""One dataset window as a USD stage (terrain mesh + animated skeleton), for looking at the data.
+"""One dataset window as a USD stage (terrain mesh + animated skeleton), for looking at the data
+(``scenic-usd dataset export-usd``).
 
-Lives beside the dataset code but talks to the stage layer only through its public writers:
-the patch becomes a ``SceneData`` mesh for the shared scene writer, the motion goes through
-the UsdSkel writer.
+The stage side of the dataset: it reads a window through ``scenic_usd.data`` (arrays only, no
+USD there) and writes it through the stage layer's public writers: the patch becomes a
+``SceneData`` mesh for the shared scene writer, the motion goes through the UsdSkel writer.
 """
 
 from __future__ import annotations
