@@ -182,12 +182,25 @@ def load_heightmap(path: str | os.PathLike) -> TerrainGrid:
     return tg
 
 
-def _profile_grid(tag: str, terr, cell: float) -> TerrainGrid:
+def _terrain_grid(tag: str, terr, cell: float, mode: str, centre_box) -> TerrainGrid:
+    """A procedural terrain rasterised at ``cell``, named by its kind and parameters (the
+    database's cache key); ``centre_box`` (callable of the grid, or a tuple) bounds patch centres."""
     hg = terr.heightgrid(cell)
-    x0, x1, _, _ = (hg.origin[0], hg.origin[0] + (hg.heights.shape[1] - 1) * hg.cell, 0, 0)
+    box = centre_box(hg) if callable(centre_box) else centre_box
     return TerrainGrid(tag, f"{tag}:{json.dumps(terr.params, sort_keys=True, default=str)}",
                        np.asarray(hg.heights, np.float64), float(hg.cell), (float(hg.origin[0]), float(hg.origin[1])),
-                       mode="nearest", centre_box=(x0, x1, 0.0, 0.0))
+                       mode=mode, centre_box=box)
+
+
+def _profile_grid(tag: str, terr, cell: float) -> TerrainGrid:
+    """A profile (stairs, slope) along +X: patch centres anywhere along its length, at y = 0."""
+    return _terrain_grid(tag, terr, cell, "nearest",
+                         lambda hg: (hg.origin[0], hg.origin[0] + (hg.heights.shape[1] - 1) * hg.cell, 0.0, 0.0))
+
+
+def _square_grid(tag: str, terr, cell: float, mode: str, m: float) -> TerrainGrid:
+    """A square terrain whose patch centres stay within ``m`` of its middle."""
+    return _terrain_grid(tag, terr, cell, mode, (-m, m, -m, m))
 
 
 def procedural_terrains(seed: int = 0, cell: float = PATCH_CELL) -> list[TerrainGrid]:
@@ -217,22 +230,12 @@ def procedural_terrains(seed: int = 0, cell: float = PATCH_CELL) -> list[Terrain
     for k in range(8):
         terr = T.boxes(count=int(rng.integers(8, 22)), size=(0.3, 1.6), height=(0.08, 0.6), extent=(ext, ext),
                        clear_radius=0.0, rotate=True, seed=int(rng.integers(0, 2**31 - 1)))
-        hg = terr.heightgrid(cell)
-        m = ext / 2 - r - cell
-        grids.append(TerrainGrid("boxes", f"boxes:{json.dumps(terr.params, sort_keys=True, default=str)}",
-                                 np.asarray(hg.heights, np.float64), float(hg.cell),
-                                 (float(hg.origin[0]), float(hg.origin[1])), mode="nearest",
-                                 centre_box=(-m, m, -m, m)))
+        grids.append(_square_grid("boxes", terr, cell, "nearest", ext / 2 - r - cell))
     size = 14.0
     for k in range(8):
         terr = T.rough(amplitude=float(rng.uniform(0.03, 0.3)), scale=float(rng.uniform(0.25, 1.2)),
                        size=(size, size), cell=cell, seed=int(rng.integers(0, 2**31 - 1)))
-        hg = terr.heightgrid(cell)
-        m = size / 2 - r - cell
-        grids.append(TerrainGrid("rough", f"rough:{json.dumps(terr.params, sort_keys=True, default=str)}",
-                                 np.asarray(hg.heights, np.float64), float(hg.cell),
-                                 (float(hg.origin[0]), float(hg.origin[1])), mode="reflect",
-                                 centre_box=(-m, m, -m, m)))
+        grids.append(_square_grid("rough", terr, cell, "reflect", size / 2 - r - cell))
     grids.append(TerrainGrid("flat", "flat", np.zeros((2, 2)), 1.0, (-0.5, -0.5), mode="nearest",
                              centre_box=(0.0, 0.0, 0.0, 0.0)))
     return grids
