@@ -1,9 +1,10 @@
 import math
+from dataclasses import replace
 
 import torch
 
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guidance_losses, guide_x0
-from scenic_usd.model.features import Frame, N_FRAMES, N_SEED, Normalizer, heading_from_6d
+from scenic_usd.model.features import Frame, N_FRAMES, N_JOINTS, N_SEED, Normalizer, heading_from_6d
 from scenic_usd.model.pipeline import ScenicPipeline, body_constants
 from scenic_usd.model.scene import HeightPatch
 from scenic_usd.model.seed import arms_down_seed
@@ -44,10 +45,15 @@ def test_guidance_reduces_the_physics_loss_of_a_penetrating_motion():
     contact = torch.ones(1, N_FRAMES, 4)
     before = guidance_losses(x0, decode, patch.sample, feet, contact, cfg, first=N_SEED)
     assert before["penetration"] > 0 and before["contact"] > 0
-    out = guide_x0(x0, decode, patch.sample, feet, cfg, n_fixed=N_SEED)
+    pose = N_JOINTS * 6 + 3  # the pipeline smooths the rotation and root channels
+    out = guide_x0(x0, decode, patch.sample, feet, cfg, n_fixed=N_SEED, smooth_dims=pose)
     after = guidance_losses(out, decode, patch.sample, feet, contact, cfg, first=N_SEED)
     phys = lambda d: float(d["contact"] + d["penetration"])  # noqa: E731
-    assert phys(after) < 0.5 * phys(before)
+    assert phys(after) < 0.1 * phys(before)
+    # the smoothing after each Adam step is what lets 20 steps do the work of 40
+    plain = guide_x0(x0, decode, patch.sample, feet, replace(cfg, project_lambda=0.0), n_fixed=N_SEED, smooth_dims=pose)
+    worse = guidance_losses(plain, decode, patch.sample, feet, contact, cfg, first=N_SEED)
+    assert float(after["total"]) < 0.5 * float(worse["total"])
     assert float(after["total"]) < float(before["total"])
     assert torch.equal(out[:, :N_SEED], x0[:, :N_SEED]), "seed frames must not move"
     assert torch.isfinite(out).all()
@@ -96,12 +102,13 @@ def test_the_goal_term_puts_the_arrival_frame_on_the_goal():
 
     patch = HeightPatch.flat(0.0)
     feet = body_constants()["foot_heights"]
-    out = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED, goal_fn=goal_fn)
-    free = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED)
+    pose = N_JOINTS * 6 + 3  # smoothed as the pipeline smooths them
+    out = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED, goal_fn=goal_fn, smooth_dims=pose)
+    free = guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(), n_fixed=N_SEED, smooth_dims=pose)
     miss = lambda x: float((x[0, last, 132:134] - target_xy[0]).norm())  # noqa: E731
     assert miss(free) > 0.1, "without the goal term the end stays short"
-    assert miss(out) < 0.03
-    assert abs(float(heading_from_6d(out[0, last, :6])) - 0.3) < 0.05
+    assert miss(out) < 0.05  # the final smoothing leaves a few cm; the pipeline warps them away (test_generate_quality)
+    assert abs(float(heading_from_6d(out[0, last, :6])) - 0.3) < 0.1  # from 0.3 off; the warp takes the rest
     # the correction is spread over the frames before, not a jump at the last one
     step = (out[0, N_SEED:, 132:134].diff(dim=0)).norm(dim=-1)
     assert float(step.max()) < 2.5 * float(step.mean())

@@ -78,53 +78,59 @@ class GuidanceConfig:
         return asdict(self)
 
 
+# Every loss is per window, (B,): a batch of samples is guided as if each ran alone (the
+# total is their sum, so no window's terms are weighed by another's).
+
+
 def foot_contact_loss(feet: torch.Tensor, contact: torch.Tensor, height_fn, foot_heights: torch.Tensor) -> torch.Tensor:
-    """feet (B, N, 4, 3) world positions, contact (B, N, 4) 0/1 weights, foot_heights (4,)."""
+    """feet (B, N, 4, 3) world positions, contact (B, N, 4) 0/1 weights, foot_heights (4,) -> (B,)."""
     w = contact.to(feet)
     vel = (feet[:, 1:] - feet[:, :-1]).pow(2).sum(-1)  # (B, N-1, 4)
     wv = w[:, 1:] * w[:, :-1]
     ground = height_fn(feet[..., :2])
     dz = feet[..., 2] - ground - foot_heights.to(feet)
-    denom = w.sum().clamp(min=1.0)
-    return ((wv * vel).sum() + (w * dz.pow(2)).sum()) / denom
+    denom = w.flatten(1).sum(1).clamp(min=1.0)
+    return ((wv * vel).flatten(1).sum(1) + (w * dz.pow(2)).flatten(1).sum(1)) / denom
 
 
 def penetration_loss(points: torch.Tensor, height_fn, max_depth: float = 0.5) -> torch.Tensor:
-    """points (B, ..., 3) -> mean squared depth below the surface (0 beyond ``max_depth``)."""
+    """points (B, ..., 3) -> (B,) mean squared depth below the surface (0 beyond ``max_depth``)."""
     depth = height_fn(points[..., :2]) - points[..., 2]
     ok = (depth > 0) & (depth <= max_depth)
-    return torch.where(ok, depth, torch.zeros_like(depth)).pow(2).mean()
+    return torch.where(ok, depth, torch.zeros_like(depth)).pow(2).flatten(1).mean(1)
 
 
 def smoothness_loss(joints: torch.Tensor) -> torch.Tensor:
-    """joints (B, N, J, 3) -> mean squared second difference over frames."""
+    """joints (B, N, J, 3) -> (B,) mean squared second difference over frames."""
     if joints.shape[1] < 3:
-        return joints.new_zeros(())
+        return joints.new_zeros(joints.shape[0])
     acc = joints[:, 2:] - 2 * joints[:, 1:-1] + joints[:, :-2]
-    return acc.pow(2).sum(-1).mean()
+    return acc.pow(2).sum(-1).flatten(1).mean(1)
 
 
 def goal_loss(root_xy: torch.Tensor, heading: torch.Tensor, target_xy: torch.Tensor, target_heading,
               heading_weight: float = 4.0) -> torch.Tensor:
-    """root_xy (B, 2), heading (B,) at the arrival frame -> mean of |xy - target|^2 (metres^2)
+    """root_xy (B, 2), heading (B,) at the arrival frame -> (B,) |xy - target|^2 (metres^2)
     + heading_weight (1 - cos(heading error)); 1 - cos is smooth through +-pi and ~ err^2 / 2
     near 0, so the weight 4 prices 0.05 rad like 7 cm (with 1, goals were met to 3 mm but
     headings only to 0.3 rad)."""
     d = (root_xy - target_xy.to(root_xy)).pow(2).sum(-1)
-    return (d + heading_weight * (1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading)))).mean()
+    return d + heading_weight * (1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading)))
 
 
 def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,
                     goal_fn: Callable | None = None) -> dict:
-    """The losses on x0; ``first`` = first frame included in the contact/penetration terms;
-    ``goal_fn(x0)`` -> the goal term (e.g. ``goal_loss`` at the arrival frame), or None."""
+    """The losses on x0, each (B,) per window, and their weighted ``total`` summed over the
+    batch; ``first`` = first frame included in the contact/penetration terms; ``goal_fn(x0)`` ->
+    the goal term per window (e.g. ``goal_loss`` at the arrival frame; 0 for a window that does
+    not arrive), or None."""
     joints, points, _ = decode_fn(x0)
     feet = joints[:, first:, list(FOOT_JOINTS)]
     c = foot_contact_loss(feet, contact[:, first:], height_fn, foot_heights)
     p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
     s = smoothness_loss(joints[:, max(first - 2, 0):])
-    g = goal_fn(x0) if goal_fn is not None else x0.new_zeros(())
-    total = cfg.physics_weight * (c + p) + cfg.smooth_weight * s + cfg.goal_weight * g
+    g = goal_fn(x0) if goal_fn is not None else x0.new_zeros(x0.shape[0])
+    total = (cfg.physics_weight * (c + p) + cfg.smooth_weight * s + cfg.goal_weight * g).sum()
     return {"contact": c, "penetration": p, "smoothness": s, "goal": g, "total": total}
 
 
@@ -194,7 +200,7 @@ def guide_x0(
             loss = guidance_losses(x[:, lo:], decode_fn, height_fn, foot_heights, contact[:, lo:], cfg,
                                    first=n_fixed - lo)["total"]
             if goal_fn is not None:
-                loss = loss + cfg.goal_weight * goal_fn(x)
+                loss = loss + cfg.goal_weight * goal_fn(x).sum()
             loss.backward()
             opt.step()
             if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)

@@ -9,7 +9,9 @@ steps, "trailing" spacing so the first step is the noisiest (t = T - 1) and the 
 ``sample(model_fn, sampler, shape, ...)`` runs the loop: ``model_fn(x_t, t, i)`` returns x0
 for integer step t (the i-th of the sampler's steps); ``final_fn(x0)`` optionally refines the
 last x0 (test-time guidance); ``callback(i, n, x0)`` reports progress. Noise comes from the
-given ``torch.Generator`` only, so a seed fixes the result.
+given ``torch.Generator`` only, so a seed fixes the result; a list of generators (one per row
+of the batch) gives each row its own stream, so a row's noise is what it would be alone
+(``randn_rows``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,16 @@ import numpy as np
 import torch
 
 from scenic_usd.diffusion.schedule import NoiseSchedule
+
+
+def randn_rows(shape, generator=None, device=None, dtype=None) -> torch.Tensor:
+    """Standard normal noise of ``shape`` (B, ...): from one generator, or row b from
+    ``generator[b]`` when it is a list (the same numbers as drawing that row alone)."""
+    if isinstance(generator, (list, tuple)):
+        if len(generator) != shape[0]:
+            raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}")
+        return torch.stack([torch.randn(tuple(shape[1:]), generator=g, device=device, dtype=dtype) for g in generator])
+    return torch.randn(tuple(shape), generator=generator, device=device, dtype=dtype)
 
 
 class DDPMSampler:
@@ -39,8 +51,7 @@ class DDPMSampler:
         mean = c_x0 * x0 + c_xt * x_t
         if t == 0:
             return mean
-        noise = torch.randn(x_t.shape, generator=generator, device=x_t.device, dtype=x_t.dtype)
-        return mean + std * noise
+        return mean + std * randn_rows(x_t.shape, generator, x_t.device, x_t.dtype)
 
 
 class DDIMSampler:
@@ -60,7 +71,7 @@ class DDIMSampler:
         sigma = self.eta * ((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev)).clamp(min=0).sqrt()
         x = ab_prev.sqrt() * x0 + (1 - ab_prev - sigma**2).clamp(min=0).sqrt() * eps
         if self.eta > 0 and i + 1 < len(self.timesteps):
-            x = x + sigma * torch.randn(x_t.shape, generator=generator, device=x_t.device, dtype=x_t.dtype)
+            x = x + sigma * randn_rows(x_t.shape, generator, x_t.device, x_t.dtype)
         return x
 
 
@@ -85,7 +96,7 @@ def sample(
     device=None,
 ) -> torch.Tensor:
     """Run the reverse process and return the final x0 (see the module docstring)."""
-    x = x_T if x_T is not None else torch.randn(shape, generator=generator, device=device)
+    x = x_T if x_T is not None else randn_rows(shape, generator, device)
     n = len(sampler.timesteps)
     x0 = x
     for i, t in enumerate(sampler.timesteps):
