@@ -200,8 +200,9 @@ def generate(
 
     write=False returns the arrays only. With write=True the samples are written as layers
     and composed: into the stage's own root layer, or (``output``) into a new shot layer that
-    sublayers the stage and leaves it untouched. ``progress(sample_index, event)`` receives
-    the pipeline's progress events; ``text_encoder`` replaces all-MiniLM-L6-v2 for prompts the
+    sublayers the stage and leaves it untouched. ``progress(event)`` receives the pipeline's
+    progress events (``model.pipeline.ProgressEvent``: the samples run as one batch, and
+    ``event.samples`` says how many are still running); ``text_encoder`` replaces all-MiniLM-L6-v2 for prompts the
     model has not seen (a callable ``list[str] -> (n, 384)``). ``loaded`` is the model of
     ``options.model`` loaded beforehand (:func:`load_generator`); it then replaces both.
     """
@@ -234,14 +235,12 @@ def generate(
         from scenic_usd.diffusion.guidance import GuidanceConfig
 
         rollout.guidance = GuidanceConfig(enabled=False)
-    samples = []
-    for k in range(options.samples):
-        seed = base_seed + k
-        res = pipe(goals, surface=surface, start=start.position, start_heading_deg=start.heading_deg,
-                   config=rollout, seed=seed, planner=planner,
-                   progress=(lambda ev, k=k: progress(k, ev)) if progress else None)
-        samples.append(Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts),
-                              res.goal_index, list(res.reached)))
+    seeds = [base_seed + k for k in range(options.samples)]
+    # all samples in one batch (each with its own noise stream: sample k is what it would be alone)
+    runs = pipe.rollouts(goals, surface=surface, start=start.position, start_heading_deg=start.heading_deg,
+                         config=rollout, planner=planner, seeds=seeds, progress=progress)
+    samples = [Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts), res.goal_index,
+                      list(res.reached)) for seed, res in zip(seeds, runs)]
     result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps,
                             text_guidance=pipe.cfg_scale(rollout))
     if route is not None:

@@ -121,3 +121,24 @@ def test_warp_to_goal_lands_the_last_frame_and_leaves_the_first():
     assert torch.equal(wp[:, 2], pos[:, 2]) and torch.equal(wr[:, 1:], rot[:, 1:])
     steps = wp[:, :2].diff(dim=0).norm(dim=-1)
     assert float(steps.max()) < 1.3 * float(pos[:, :2].diff(dim=0).norm(dim=-1).max())  # no pop
+
+
+def test_samples_in_one_batch_are_the_samples_alone():
+    """``rollouts`` runs several seeds as one batch: each sample is the one its seed gives alone
+    (to float rounding), also with text guidance (a batch of 2 B), and a sample whose goal is
+    reached leaves the batch while the others go on."""
+    pipe = _pipeline()
+    near = [Goal((0.3, 0.0, 0.0), 0.0, "walk", tolerance_m=5.0)]  # reached in the first segment
+    for goals, extra in ((GOALS, {}), (near, {}), (GOALS, {"cfg_scale": 2.0})):
+        kw = dict(sampler="ddim", steps=4, max_segments=2, **extra)
+        events = []
+        batch = pipe.rollouts(goals, seeds=[3, 4, 5], progress=events.append, **kw)
+        for seed, b in zip((3, 4, 5), batch):
+            alone = pipe(goals, seed=seed, **kw)
+            assert b.num_frames == alone.num_frames and b.segments == alone.segments
+            np.testing.assert_allclose(b.root_pos, alone.root_pos, atol=1e-4)
+            np.testing.assert_allclose(b.local_rot, alone.local_rot, atol=1e-3)
+        assert {e.samples for e in events} == {3}
+    assert [r.segments for r in pipe.rollouts(near, seeds=[0, 1], sampler="ddim", steps=4, max_segments=2)] == [1, 1]
+    with pytest.raises(Exception, match="seed"):
+        pipe.rollouts(GOALS, seeds=[])

@@ -125,7 +125,8 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
             built.append(P.ground_truth_method())
         elif kind == "model":
             pipe = ScenicPipeline.from_pretrained(path)
-            built.append(P.rollout_method(name, lambda *a, pipe=pipe, **kw: pipe(*a, config=rollout, **kw)))
+            built.append(P.rollout_method(name, lambda *a, pipe=pipe, **kw: pipe(*a, config=rollout, **kw),
+                                          batched=lambda *a, pipe=pipe, **kw: pipe.rollouts(*a, config=rollout, **kw)))
     for name, kind, _ in spec:
         if kind == "mm":
             # unseen prompts are classified in the shipped model's text space, whatever else runs

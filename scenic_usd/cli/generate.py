@@ -53,20 +53,15 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
                               body_model=body_model, plan=plan, keep=keep)
     options.check()
-    # The bar counts denoising steps (the model's sampler says how many per segment: the first
-    # event sets the total); the total assumes every sample runs all segments, so the ETA is an
-    # upper bound that shrinks as goals are reached early.
+    # The bar counts denoising steps of the batch (all samples run together; the model's sampler
+    # says how many per segment: the first event sets the total); the total assumes the batch runs
+    # all segments, so the ETA is an upper bound, reached early when the goals are.
     bar = tqdm(total=None, unit="step", desc="generate", dynamic_ncols=True)
-    done = {"sample": 0, "segments": 0}
 
-    def progress(k, ev):
+    def progress(ev):
         if bar.total is None:
-            bar.total = samples * max_segments * ev.steps
-        if k != done["sample"]:  # the previous sample ended early: drop its unused segments
-            bar.total -= (max_segments - done["segments"]) * ev.steps
-            done.update(sample=k, segments=0)
-        done["segments"] = ev.segment + 1
-        bar.set_postfix(sample=f"{k + 1}/{samples}", segment=ev.segment + 1, frames=ev.frames, refresh=False)
+            bar.total = max_segments * ev.steps
+        bar.set_postfix(running=f"{ev.samples}/{samples}", segment=ev.segment + 1, frames=ev.frames, refresh=False)
         bar.update(1)
 
     try:

@@ -125,6 +125,13 @@ class Method:
     run: Callable[[Case, int], dict]
     deterministic: bool = False  # runs once, whatever the repeats
     needs_truth: bool = False  # only for dataset windows (ground truth)
+    run_many: Callable[[Case, list[int]], list[dict]] | None = None  # all repeats of a case in one go
+
+    def runs(self, case: Case, seeds: list[int]) -> list[dict]:
+        """One motion per seed: in one batch where the method can, else one by one."""
+        if self.run_many is not None and len(seeds) > 1:
+            return self.run_many(case, seeds)
+        return [self.run(case, s) for s in seeds]
 
 
 def _result_dict(res) -> dict:
@@ -142,15 +149,22 @@ def ground_truth_method() -> Method:
     return Method("ground truth", run, deterministic=True, needs_truth=True)
 
 
-def rollout_method(name: str, rollout, deterministic: bool = False) -> Method:
-    """A method from anything called like ``ScenicPipeline`` (the model, motion matching)."""
+def rollout_method(name: str, rollout, deterministic: bool = False, batched=None) -> Method:
+    """A method from anything called like ``ScenicPipeline`` (the model, motion matching);
+    ``batched``: called like ``ScenicPipeline.rollouts`` (``seeds=``), to run a case's repeats
+    as one batch."""
+
+    def kwargs(case: Case) -> dict:
+        return dict(surface=case.surface, start=case.start, start_heading_deg=case.start_heading_deg,
+                    seed_motion=case.seed_motion, max_segments=case.max_segments)
 
     def run(case: Case, seed: int) -> dict:
-        res = rollout(case.goals, surface=case.surface, start=case.start, start_heading_deg=case.start_heading_deg,
-                      seed_motion=case.seed_motion, seed=seed, max_segments=case.max_segments)
-        return _result_dict(res)
+        return _result_dict(rollout(case.goals, seed=seed, **kwargs(case)))
 
-    return Method(name, run, deterministic)
+    def run_many(case: Case, seeds: list[int]) -> list[dict]:
+        return [_result_dict(r) for r in batched(case.goals, seeds=list(seeds), **kwargs(case))]
+
+    return Method(name, run, deterministic, run_many=run_many if batched is not None else None)
 
 
 # --------------------------------------------------------------------------- scoring
@@ -214,7 +228,8 @@ def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3,
     ``workers`` > 1 scores the runs in that many forked processes (one torch thread each); the
     seeds depend only on (repeat, case), so the numbers are the same for any ``workers``.
     """
-    jobs = [(m, r, c) for m, method in enumerate(methods) for r in range(1 if method.deterministic else repeats)
+    # one job per method and case, its repeats together (a batch for methods that can batch)
+    jobs = [(m, c, 1 if method.deterministic else repeats) for m, method in enumerate(methods)
             for c in range(len(cases))]
     scores: dict[tuple[int, int, int], dict] = {}
     global _JOBS
@@ -224,10 +239,12 @@ def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3,
 
         # fork: the workers inherit the loaded models and the motion-matching database; with one
         # worker (or one job) the jobs run here. strict: the pool is closed once the last arrives.
-        for job, score in zip(jobs, imap(_run_job, jobs, workers, start="fork", torch_threads=1), strict=True):
-            scores[job] = score
-            if progress:
-                progress(methods[job[0]].name)
+        for (m, c, n_rep), per_repeat in zip(jobs, imap(_run_job, jobs, workers, start="fork", torch_threads=1),
+                                             strict=True):
+            for r, score in enumerate(per_repeat):
+                scores[(m, r, c)] = score
+                if progress:
+                    progress(methods[m].name)
     finally:
         _JOBS = None
     results = []
@@ -241,10 +258,12 @@ def evaluate(methods: Sequence[Method], cases: Sequence[Case], repeats: int = 3,
 _JOBS = None  # (methods, cases, seed) while ``evaluate`` runs; read by forked workers
 
 
-def _run_job(job: tuple[int, int, int]) -> dict:
+def _run_job(job: tuple[int, int, int]) -> list[dict]:
+    """(method, case, repeats) -> the scores of each repeat; repeat r runs with seed + 1000 r + case."""
     methods, cases, seed = _JOBS
-    m, r, c = job
-    return score_motion(methods[m].run(cases[c], seed + 1000 * r + c), cases[c])
+    m, c, n_rep = job
+    motions = methods[m].runs(cases[c], [seed + 1000 * r + c for r in range(n_rep)])
+    return [score_motion(motion, cases[c]) for motion in motions]
 
 
 def summarise(name: str, scores: list[list[dict]], cases: Sequence[Case], recogniser=None,

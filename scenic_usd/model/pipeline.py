@@ -119,8 +119,9 @@ class ProgressEvent:
     max_segments: int
     step: int  # denoising steps done in this segment (1..steps)
     steps: int
-    frames: int  # frames generated so far (before this segment)
+    frames: int  # frames generated so far (before this segment; of the first sample still running)
     goal_index: int
+    samples: int = 1  # samples still running (``rollouts``: the batch of this segment)
 
 
 @dataclass
@@ -208,6 +209,27 @@ class Segment:
     emb: torch.Tensor  # (1, 64) the goal's text vector
     path: list[torch.Tensor]  # [root (1, N, 3), heading (1, N)] in ``frame``: where scene tokens are read
     arrival: int | None = None  # the frame the guidance put on the goal (final approach only)
+    parts: list["Segment"] = field(default_factory=list)  # a batch: the segments stacked in it (else empty)
+
+    @property
+    def rows(self) -> list["Segment"]:
+        """The segments of this batch, one per row (a single segment is its own row)."""
+        return self.parts or [self]
+
+
+def stack_segments(segs: Sequence[Segment]) -> Segment:
+    """Segments of several samples as one batch (B, ...): every tensor input stacked along the
+    batch, the frames and height patches too; the segments themselves in ``parts``."""
+    if len(segs) == 1:
+        return segs[0]
+    cat = lambda name: torch.cat([getattr(s, name) for s in segs])  # noqa: E731
+    frame = Frame(torch.cat([s.frame.origin for s in segs]), torch.cat([s.frame.heading for s in segs]))
+    patch = HeightPatch(torch.cat([s.patch.heights for s in segs]), torch.cat([s.patch.cell for s in segs]),
+                        torch.cat([s.patch.center for s in segs]))
+    goal_vec = None if segs[0].goal_vec is None else cat("goal_vec")
+    path = [torch.cat([s.path[0] for s in segs]), torch.cat([s.path[1] for s in segs])]
+    return Segment(segs[0].goal, segs[0].sub, frame, cat("target"), goal_vec, patch, cat("seed_x"), cat("text"),
+                   cat("text_ids"), cat("emb"), path, parts=list(segs))
 
 
 def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, goal_heading: float):
@@ -405,28 +427,30 @@ class ScenicPipeline:
         path = list(straight_path(p_c, seed_heading, pelvis, torch.atan2(target[:, 4], target[:, 3]), n))
         return Segment(goal, sub, frame, target, goal_vec, patch, seed_x, text, ids, emb, path)
 
-    def denoise(self, seg: Segment, sampler, generator: torch.Generator, cfg: RolloutConfig,
+    def denoise(self, seg: Segment, sampler, generator, cfg: RolloutConfig,
                 on_step: Callable[[int], None] | None = None) -> torch.Tensor:
-        """x0 (1, N, D) of the segment: the reverse process, then the final-step guidance."""
+        """x0 (B, N, D) of the segment (B = 1) or batch of segments (``stack_segments``; one
+        generator per row): the reverse process, then the final-step guidance."""
         dev, k = self.device, self.cfg.n_seed
+        b = len(seg.seed_x)
         scale = self.cfg_scale(cfg)
         cfg_on = scale != 1.0
-        drop = torch.tensor([False, True], device=dev) if cfg_on else None
+        drop = torch.tensor([False] * b + [True] * b, device=dev) if cfg_on else None
         seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
         # a frame's scene tokens depend on its own root only: the seed's are read once
         seed_scene = scene_features(*seed_path, seg.frame, seg.patch) if self.cfg.scene_embedding else None
 
         def model_fn(x_t, t, i):
-            tt = torch.full((1,), t, device=dev, dtype=torch.long)
+            tt = torch.full((b,), t, device=dev, dtype=torch.long)
             ab = self.schedule.alphas_cumprod[tt]
             scene = None
             if seed_scene is not None:
                 future = scene_features(seg.path[0][:, k:], seg.path[1][:, k:], seg.frame, seg.patch)
                 scene = torch.cat([seed_scene, future], 1)
-            if cfg_on:  # conditional and unconditional in one batch of 2
+            if cfg_on:  # conditional and unconditional in one batch of 2 B
                 rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
-                x0c, x0u = self.model(rep(x_t), tt.expand(2), rep(seg.seed_x), rep(seg.text), rep(scene),
-                                      rep(seg.goal_vec), text_drop=drop, alpha_bar=ab.expand(2)).chunk(2)
+                x0c, x0u = self.model(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), rep(scene),
+                                      rep(seg.goal_vec), text_drop=drop, alpha_bar=rep(ab)).chunk(2)
                 x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
             else:
                 x0 = self.model(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
@@ -436,27 +460,33 @@ class ScenicPipeline:
                 on_step(i)
             return x0
 
-        x0 = sample(model_fn, sampler, (1, self.cfg.n_frames, self.cfg.feature_dim), generator,
+        x0 = sample(model_fn, sampler, (b, self.cfg.n_frames, self.cfg.feature_dim), generator,
                     final_fn=lambda x: self.guide(seg, x, cfg.guidance))
         return torch.cat([seg.seed_x, x0[:, k:]], 1)
 
     def guide(self, seg: Segment, x0: torch.Tensor, gcfg: GuidanceConfig) -> torch.Tensor:
         """The final-step physics and smoothness guidance; a final approach adds the goal term
-        at its arrival frame (the future frame whose root is nearest the goal in x0)."""
+        at its arrival frame (the future frame whose root is nearest the goal in x0). Each row
+        of a batch is guided as if alone (per-window losses)."""
         if not gcfg.enabled:
             return x0
         k = self.cfg.n_seed
+        rows = seg.rows
+        final = [i for i, r in enumerate(rows) if r.sub.final]
         goal_fn = None
-        if seg.sub.final:
+        if final:
             with torch.no_grad():
                 rp, _ = root_path(x0, self.normalizer)
-                arrive = k + int((rp[0, k:, :2] - seg.target[0, :2]).norm(dim=-1).argmin())
-            seg.arrival = arrive
-            target_h = torch.atan2(seg.target[:, 4], seg.target[:, 3])
+                for i in final:
+                    rows[i].arrival = k + int((rp[i, k:, :2] - seg.target[i, :2]).norm(dim=-1).argmin())
+            idx = torch.tensor(final, device=x0.device)
+            at = torch.tensor([rows[i].arrival for i in final], device=x0.device)
+            target_h = torch.atan2(seg.target[idx, 4], seg.target[idx, 3])
 
             def goal_fn(x):
                 rp_, hd_ = root_path(x, self.normalizer)
-                return goal_loss(rp_[:, arrive, :2], hd_[:, arrive], seg.target[:, :2], target_h)
+                g = goal_loss(rp_[idx, at, :2], hd_[idx, at], seg.target[idx, :2], target_h)
+                return x.new_zeros(len(x)).index_add(0, idx, g)
 
         dec = lambda x: self._decode_world(x, seg.frame)[:3]  # noqa: E731
         # smooth the rotation and root channels, never the contact ones
@@ -465,7 +495,7 @@ class ScenicPipeline:
                         contact_fn=lambda joints, con: self.contact_labels(joints, con, seg.patch))
 
     def contact_labels(self, joints: torch.Tensor, con: torch.Tensor, patch: HeightPatch) -> torch.Tensor:
-        """(1, N, 4) 0/1 labels for the guidance's contact term: the model's contact channel
+        """(B, N, 4) 0/1 labels for the guidance's contact term: the model's contact channel
         cleaned as the finished motion's is (``cleanup``: averaged over frames, hysteresis, no
         run under ``CONTACT_MIN_RUN``, a foot far above the surface or fast is not in contact).
         The raw channel flickers from frame to frame (its values at the last, nearly noiseless
@@ -475,15 +505,18 @@ class ScenicPipeline:
         on the flat sample)."""
         from scenic_usd.body.footlock import clean_contacts
 
-        feet = joints[0][:, list(FOOT_JOINTS)].double().cpu().numpy()
+        out = []
+        for b in range(len(joints)):
+            feet = joints[b][:, list(FOOT_JOINTS)].double().cpu().numpy()
 
-        def ground(points):
-            xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=patch.heights.device)
-            return patch.sample(xy[None])[0].double().cpu().numpy()
+            def ground(points, b=b):
+                xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=patch.heights.device)
+                row = HeightPatch(patch.heights[b:b + 1], patch.cell[b:b + 1], patch.center[b:b + 1])
+                return row.sample(xy[None])[0].double().cpu().numpy()
 
-        labels = clean_contacts(con[0].double().cpu().numpy(), min_run=CONTACT_MIN_RUN, feet=feet,
-                                fps=float(self.bundle.fps), height_fn=ground, smooth_frames=CONTACT_SMOOTH)
-        return torch.as_tensor(labels, dtype=con.dtype, device=con.device)[None]
+            out.append(clean_contacts(con[b].double().cpu().numpy(), min_run=CONTACT_MIN_RUN, feet=feet,
+                                      fps=float(self.bundle.fps), height_fn=ground, smooth_frames=CONTACT_SMOOTH))
+        return torch.as_tensor(np.stack(out), dtype=con.dtype, device=con.device)
 
     def accept_frames(self, state: RolloutState, seg: Segment, x0: torch.Tensor, last_goal: bool,
                       cfg: RolloutConfig) -> bool:
@@ -572,31 +605,67 @@ class ScenicPipeline:
         set ``RolloutConfig`` fields.
         """
         cfg = replace(config or RolloutConfig(), **overrides)
+        return self.rollouts(goals, surface, start, start_heading_deg, seed_motion, cfg, progress, planner,
+                             seeds=[cfg.seed])[0]
+
+    @torch.no_grad()
+    def rollouts(
+        self,
+        goals: Sequence[Goal],
+        surface=None,
+        start: Sequence[float] = (0.0, 0.0, 0.0),
+        start_heading_deg: float = 0.0,
+        seed_motion: dict | None = None,
+        config: RolloutConfig | None = None,
+        progress: Callable[[ProgressEvent], None] | None = None,
+        planner=None,
+        seeds: Sequence[int] = (0,),
+        **overrides,
+    ) -> list[GenerationResult]:
+        """One sample per seed, generated together: each segment of every sample still running
+        goes through the denoiser and the guidance in one batch, each with its own noise
+        stream (``torch.Generator(seed)``), so a sample is the one ``__call__`` with its seed
+        gives, whatever else runs beside it (to float rounding); a sample that has reached its
+        last goal drops out of the batch. Arguments as ``__call__`` (``config.seed`` is not used)."""
+        cfg = replace(config or RolloutConfig(), **overrides)
         goals = list(goals)
         if not goals:
             raise InputError("goals", "at least one goal is needed")
+        if not seeds:
+            raise InputError("seeds", "at least one seed is needed")
         sampler = self.make_sampler(cfg.sampler, cfg.steps, cfg.eta)
         nsteps = len(sampler.timesteps)
-        gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-        state = self.start_state(goals, surface, start, start_heading_deg, seed_motion, cfg)
+        gens = [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
+        states = [self.start_state(goals, surface, start, start_heading_deg, seed_motion, cfg) for _ in seeds]
+        running = list(range(len(seeds)))
         for seg_i in range(cfg.max_segments):
-            state.segments = seg_i + 1
-            goal = goals[state.active]
-            state.ground = ground_height(surface, state.pos[-1][-1].numpy(), state.ground)
-            reach = cfg.reach_m if cfg.reach_m is not None else \
-                self.bundle.reach_for(self.text.embed([goal.text])[0])
-            sub = self.plan_subgoal(state, goal, surface, planner, reach)
-            seg = self.prepare_segment(state, goal, sub, surface, cfg)
+            if not running:
+                break
+            segs = []
+            for b in running:
+                state = states[b]
+                state.segments = seg_i + 1
+                goal = goals[state.active]
+                state.ground = ground_height(surface, state.pos[-1][-1].numpy(), state.ground)
+                reach = cfg.reach_m if cfg.reach_m is not None else \
+                    self.bundle.reach_for(self.text.embed([goal.text])[0])
+                sub = self.plan_subgoal(state, goal, surface, planner, reach)
+                segs.append(self.prepare_segment(state, goal, sub, surface, cfg))
             on_step = None
             if progress is not None:
-                frames, gi = state.frames, state.active
-                on_step = lambda i: progress(ProgressEvent(seg_i, cfg.max_segments, i + 1, nsteps, frames, gi))  # noqa: E731
-            x0 = self.denoise(seg, sampler, gen, cfg, on_step)
-            last_goal = state.active == len(goals) - 1
-            if self.accept_frames(state, seg, x0, last_goal, cfg):
-                state.reached[state.active] = True
-                if last_goal:
-                    break
-                state.active += 1
-        return self.finish(state, surface, cfg, nsteps)
-
+                lead = states[running[0]]
+                frames, gi, live = lead.frames, lead.active, len(running)
+                on_step = lambda i: progress(ProgressEvent(seg_i, cfg.max_segments, i + 1, nsteps, frames, gi, live))  # noqa: E731
+            x0 = self.denoise(stack_segments(segs), sampler, [gens[b] for b in running], cfg, on_step)
+            still = []
+            for row, (b, seg) in enumerate(zip(running, segs)):
+                state = states[b]
+                last_goal = state.active == len(goals) - 1
+                if self.accept_frames(state, seg, x0[row:row + 1], last_goal, cfg):
+                    state.reached[state.active] = True
+                    if last_goal:
+                        continue
+                    state.active += 1
+                still.append(b)
+            running = still
+        return [self.finish(state, surface, cfg, nsteps) for state in states]
