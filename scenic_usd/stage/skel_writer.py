@@ -193,8 +193,7 @@ def author_skel_motion(
     # Per-frame values, computed up front in numpy.
     glob_pos, glob_rot = forward_kinematics(motion.root_pos, motion.local_rot, skeleton)
     if mesh_override is None:
-        posed = np.asarray(body.pose(glob_rot, glob_pos), dtype=np.float64)
-        lo, hi = posed.min(axis=1), posed.max(axis=1)  # (T, 3) each
+        lo, hi = _proxy_bounds(body, glob_rot, glob_pos)
     else:
         lo, hi = _skinned_bounds(verts, joint_idx, joint_w, rest_world, glob_rot, glob_pos)
     shot_lo, shot_hi = lo.min(axis=0), hi.max(axis=0)
@@ -247,6 +246,17 @@ def hemisphere_continuous(quats) -> np.ndarray:
     sign = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
     q[1:] *= sign[..., None]
     return q
+
+
+def _proxy_bounds(body: BodyProxy, glob_rot, glob_pos, chunk: int = 64):
+    """Per-frame (T, 3) min and max of the posed proxy body, a chunk of frames at a time: posed
+    all at once, a 1,231-frame shot held 0.2 GB of points (peak memory grew with the shot)."""
+    lo, hi = [], []
+    for a in range(0, len(glob_rot), chunk):
+        posed = np.asarray(body.pose(glob_rot[a:a + chunk], glob_pos[a:a + chunk]), dtype=np.float64)
+        lo.append(posed.min(axis=1))
+        hi.append(posed.max(axis=1))
+    return np.concatenate(lo), np.concatenate(hi)
 
 
 def _skinned_bounds(verts, joint_idx, joint_w, rest_world, glob_rot, glob_pos, chunk: int = 64):
