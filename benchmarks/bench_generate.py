@@ -8,7 +8,9 @@ and the eval's repeats do) against the one-sample rate; the shares of the final-
 one denoiser forward (batch 1); and the peak resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
 folder); without either, an untrained default-size denoiser (speed does not depend on the
 weights). Texts come from a
-stand-in encoder so the sentence encoder's one-off load is not timed.
+stand-in encoder so the sentence encoder's one-off load is not timed. The denoiser runs as the
+pipeline runs it (``SCENIC_RUNTIME``, default auto: onnxruntime where installed), and the
+forward row gives eager beside it.
 
     python benchmarks/run.py generate
 
@@ -50,7 +52,8 @@ def _pipeline():
         bundle = ModelBundle(DenoiserConfig(), Normalizer.identity(), TextPCA.fit(encoder([f"t{i}" for i in range(80)])))
         model = Denoiser(bundle.config)
         note = "untrained default-size model"
-    return ScenicPipeline(model, bundle, bundle.conditioner(TextEmbeddingCache(encoder))), note
+    pipe = ScenicPipeline(model, bundle, bundle.conditioner(TextEmbeddingCache(encoder)))
+    return pipe, f"{note}, runtime {pipe.model_fn.kind}"
 
 
 class _Timers:
@@ -58,8 +61,8 @@ class _Timers:
 
     def __init__(self, pipe):
         self.pipe, self.seconds, self.calls = pipe, {}, 0
-        self._orig = {"forward": pipe.model.forward, "guide": pipe.guide, "cleanup": pipe.cleanup}
-        pipe.model.forward = self._wrap(self._orig["forward"], "denoiser", count=True)
+        self._orig = {"forward": pipe.model_fn, "guide": pipe.guide, "cleanup": pipe.cleanup}
+        pipe.model_fn = self._wrap(self._orig["forward"], "denoiser", count=True)
         pipe.guide = self._wrap(self._orig["guide"], "guidance")
         pipe.cleanup = self._wrap(self._orig["cleanup"], "cleanup")
         self.reset()
@@ -77,7 +80,7 @@ class _Timers:
         self.seconds, self.calls = {"denoiser": 0.0, "guidance": 0.0, "cleanup": 0.0}, 0
 
     def remove(self):
-        self.pipe.model.forward = self._orig["forward"]
+        self.pipe.model_fn = self._orig["forward"]
         del self.pipe.guide, self.pipe.cleanup  # the instance attributes; the methods show again
 
 
@@ -122,15 +125,17 @@ def run() -> list[dict]:
     kw = {"alpha_bar": torch.tensor([0.9])}
     if not m.config.canonicalization:
         kw["goal"] = torch.zeros(1, 5)
-    with torch.inference_mode():
-        for _ in range(5):
-            m(*args, **kw)
-        t = time.perf_counter()
-        for _ in range(50):
-            m(*args, **kw)
-        ms = (time.perf_counter() - t) / 50 * 1e3
-    rows.append({"name": "denoiser forward, batch 1", "value": ms, "unit": "ms",
-                 "note": f"{count_parameters(m) / 1e6:.2f} M parameters"})
+    ms = {}
+    for label, fn in (("eager", m), (pipe.model_fn.kind, pipe.model_fn)):
+        with torch.inference_mode():
+            for _ in range(5):
+                fn(*args, **kw)
+            t = time.perf_counter()
+            for _ in range(50):
+                fn(*args, **kw)
+            ms[label] = (time.perf_counter() - t) / 50 * 1e3
+    rows.append({"name": f"denoiser forward, batch 1 ({pipe.model_fn.kind})", "value": ms[pipe.model_fn.kind],
+                 "unit": "ms", "note": f"{count_parameters(m) / 1e6:.2f} M parameters; eager {ms['eager']:.2f} ms"})
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rss_mb = rss / 1024 if sys.platform != "darwin" else rss / 2**20
     rows.append({"name": "peak RSS of the benchmark process", "value": rss_mb, "unit": "MB", "note": "ru_maxrss"})

@@ -59,6 +59,7 @@ class GenerateOptions:
     body_model: str | os.PathLike | None = None  # a user's SMPL model file (.npz or .pkl)
     plan: bool = True  # walk around obstacles along a planned path (scene.planner); False: straight lines
     keep: bool = False  # keep the samples already composed: the new ones become further variants
+    runtime: str | None = None  # how the denoiser runs: auto, eager, compile, onnx (model.runtime); None: $SCENIC_RUNTIME or auto
 
     def check(self) -> None:
         """Refuse option combinations no run can use, before any work starts."""
@@ -68,6 +69,8 @@ class GenerateOptions:
             raise InputError("--steps", "ddpm takes every step of the model's schedule; --steps is for --sampler ddim")
         if self.samples < 1:
             raise InputError("--samples", "must be at least 1")
+        if self.runtime not in (None, "auto", "eager", "compile", "onnx"):
+            raise InputError("--runtime", f"expected auto, eager, compile or onnx, got {self.runtime!r}")
 
 
 @dataclass
@@ -121,8 +124,10 @@ class LoadedModel:
     model_hash: str
 
 
-def load_generator(model: str | os.PathLike | None = None, text_encoder: Callable | None = None) -> LoadedModel:
-    """The model folder ``model`` (default: the shipped model) as a :class:`LoadedModel`."""
+def load_generator(model: str | os.PathLike | None = None, text_encoder: Callable | None = None,
+                   runtime: str | None = None) -> LoadedModel:
+    """The model folder ``model`` (default: the shipped model) as a :class:`LoadedModel`, its
+    denoiser run by ``runtime`` (``model.runtime.make_runtime``)."""
     from scenic_usd.model.bundle import load_model
     from scenic_usd.model.pipeline import ScenicPipeline
     from scenic_usd.model.text import TextEmbeddingCache
@@ -132,7 +137,8 @@ def load_generator(model: str | os.PathLike | None = None, text_encoder: Callabl
         raise InputError(folder, "no model here (expected model.safetensors and config.json)")
     net, bundle = load_model(folder)
     text = bundle.conditioner(TextEmbeddingCache(encoder=text_encoder)) if text_encoder else None
-    return LoadedModel(ScenicPipeline(net, bundle, text), model_id=folder.name, model_hash=model_hash(folder))
+    return LoadedModel(ScenicPipeline(net, bundle, text, runtime=runtime), model_id=folder.name,
+                       model_hash=model_hash(folder))
 
 
 def model_hash(folder: Path) -> str:
@@ -217,7 +223,7 @@ def generate(
     goals, start, surface = read_scene(stage)
 
     planner, route = plan_route(goals, start, surface) if options.plan else (None, None)  # refuses unreachable goals
-    loaded = loaded or load_generator(options.model, text_encoder)
+    loaded = loaded or load_generator(options.model, text_encoder, options.runtime)
     pipe = loaded.pipeline
     steps = pipe.denoising_steps(options.sampler, options.steps)  # refuses steps this model's sampler cannot take
     base_seed = start.seed if options.seed is None else options.seed

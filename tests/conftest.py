@@ -9,6 +9,14 @@ os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 # One thread per test process: on 2 cores, torch's thread pools fighting each other (or a
 # training run beside the suite) cost far more than they gain on small test tensors.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# The denoiser runs eager in the suite: "auto" exports every new model to ONNX (10-20 s each,
+# and the suite trains many tiny ones); tests/test_model_runtime.py checks the ONNX runtime
+# itself, and the export cache goes to a folder of this run, not the user's ~/.cache.
+os.environ.setdefault("SCENIC_RUNTIME", "eager")
+if "SCENIC_USD_CACHE" not in os.environ:
+    import tempfile
+
+    os.environ["SCENIC_USD_CACHE"] = tempfile.mkdtemp(prefix="scenic-usd-test-cache-")
 
 import scenic_usd  # noqa: E402,F401  (registers the schemas before any test touches USD)
 

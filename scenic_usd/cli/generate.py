@@ -26,12 +26,15 @@ from scenic_usd.generate import GenerateOptions, generate
 @click.option("--body-model", default=None, help="Your SMPL model file (.npz or .pkl) for a real skinned mesh.")
 @click.option("--plan/--no-plan", default=True, show_default=True,
               help="Walk around furniture and walls along a planned path; --no-plan aims straight at each goal.")
+@click.option("--runtime", type=click.Choice(["auto", "eager", "compile", "onnx"]), default=None,
+              help="How the denoiser runs on the CPU (default auto: onnxruntime where it matches torch, "
+                   "exported once per model into ~/.cache/scenic-usd; $SCENIC_RUNTIME sets the default).")
 @click.option("--keep", is_flag=True,
               help="Keep the samples already on the stage: the new ones become further variants (their seeds "
                    "continue after the kept ones), so earlier takes stay selectable.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, text_guidance, max_segments, model,
-                 body_model, plan, keep, as_json):
+                 body_model, plan, runtime, keep, as_json):
     """Generate motion toward the stage's goals and write it back as UsdSkel layers.
 
     \b
@@ -51,7 +54,7 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
 
     options = GenerateOptions(samples=samples, seed=seed, sampler=sampler, steps=steps, guidance=guidance,
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
-                              body_model=body_model, plan=plan, keep=keep)
+                              body_model=body_model, plan=plan, keep=keep, runtime=runtime)
     options.check()
     # The bar counts denoising steps of the batch (all samples run together; the model's sampler
     # says how many per segment: the first event sets the total); the total assumes the batch runs

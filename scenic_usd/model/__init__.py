@@ -9,6 +9,7 @@ Numeric core only: torch and numpy, no USD, no command line. Submodules:
 * ``denoiser``  ``DenoiserConfig`` and the x0-predicting transformer
 * ``bundle``    ``ModelBundle``, ``save_model``, ``load_model``
 * ``pipeline``  ``ScenicPipeline``: autoregressive rollout over goals
+* ``runtime``   ``make_runtime``: the denoiser on torch eager, torch.compile or onnxruntime (CPU default)
 """
 
 from scenic_usd.model.bundle import ModelBundle, load_model, save_model

@@ -48,6 +48,7 @@ denoiser-only bound.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Callable, Sequence
@@ -298,9 +299,14 @@ class ScenicPipeline:
     """model + bundle + sampler wiring; call it with goals to get a :class:`GenerationResult`."""
 
     def __init__(self, model: Denoiser, bundle: ModelBundle, text: TextConditioner | None = None,
-                 device: str | torch.device = "cpu"):
+                 device: str | torch.device = "cpu", runtime: str | None = None):
+        from scenic_usd.model.runtime import make_runtime
+
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        # how the denoiser runs (model.runtime): None is $SCENIC_RUNTIME, else "auto" (onnxruntime
+        # on the CPU where it is installed and matches eager, else eager)
+        self.model_fn = make_runtime(self.model, runtime or os.environ.get("SCENIC_RUNTIME", "auto"))
         self.bundle = bundle
         self.text = text if text is not None else bundle.conditioner()
         self.schedule = bundle.make_schedule().to(self.device)
@@ -308,9 +314,10 @@ class ScenicPipeline:
         self.cfg = bundle.config
 
     @classmethod
-    def from_pretrained(cls, path, device="cpu", text: TextConditioner | None = None) -> "ScenicPipeline":
+    def from_pretrained(cls, path, device="cpu", text: TextConditioner | None = None,
+                        runtime: str | None = None) -> "ScenicPipeline":
         model, bundle = load_model(path, device)
-        return cls(model, bundle, text, device)
+        return cls(model, bundle, text, device, runtime)
 
     def make_sampler(self, sampler: str = "ddpm", steps: int | None = None, eta: float = 0.0):
         """The sampler over this model's schedule: the one owner of the number of steps."""
@@ -449,11 +456,11 @@ class ScenicPipeline:
                 scene = torch.cat([seed_scene, future], 1)
             if cfg_on:  # conditional and unconditional in one batch of 2 B
                 rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
-                x0c, x0u = self.model(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), rep(scene),
+                x0c, x0u = self.model_fn(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), rep(scene),
                                       rep(seg.goal_vec), text_drop=drop, alpha_bar=rep(ab)).chunk(2)
                 x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
             else:
-                x0 = self.model(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
+                x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
             rp, hd = root_path(x0, self.normalizer)
             seg.path = [torch.cat([seed_path[0], rp[:, k:]], 1), torch.cat([seed_path[1], hd[:, k:]], 1)]
             if on_step is not None:
