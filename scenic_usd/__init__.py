@@ -14,9 +14,10 @@ _schemas.register()
 
 
 def __getattr__(name: str):
-    # ``scenic_usd.generate(stage, ...)`` without importing torch at ``import scenic_usd``
-    if name == "generate":
+    # ``scenic_usd.generate(stage, ...)`` and ``scenic_usd.retarget(shot, rig, out)`` without importing
+    # torch at ``import scenic_usd``
+    if name in ("generate", "retarget"):
         import importlib
 
-        return importlib.import_module("scenic_usd.generate")
+        return importlib.import_module(f"scenic_usd.{name}")
     raise AttributeError(f"module 'scenic_usd' has no attribute {name!r}")

@@ -26,6 +26,7 @@ def cli():
 def _register_commands() -> None:
     from scenic_usd.cli import convert, dataset, eval as eval_cli, generate, goals, preview, stage, train
     from scenic_usd.cli import batch
+    from scenic_usd.cli import retarget as retarget_cli
 
     cli.add_command(stage.inspect_cmd)
     cli.add_command(stage.validate_cmd)
@@ -38,6 +39,7 @@ def _register_commands() -> None:
     cli.add_command(eval_cli.eval_cmd)
     cli.add_command(eval_cli.train_recogniser_cmd)
     cli.add_command(batch.batch)
+    cli.add_command(retarget_cli.retarget_cmd)
 
 
 _register_commands()

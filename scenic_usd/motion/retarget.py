@@ -284,6 +284,53 @@ _RIGIFY = _sided(
     ("R", "R"),
 )
 
+# Adobe Mixamo (FBX, glTF and BVH exports: mixamorig:Hips, mixamorig:Spine..Spine2, mixamorig:LeftUpLeg, ...;
+# some exports number the namespace, mixamorig1:Hips, or flatten it, mixamorig_Hips: ``scenic_usd.rig.joint_map``
+# matches names without their namespace).
+_MIXAMO = _sided(
+    {
+        "pelvis": "mixamorig:Hips",
+        "{side}_hip": "mixamorig:{S}UpLeg",
+        "{side}_knee": "mixamorig:{S}Leg",
+        "{side}_ankle": "mixamorig:{S}Foot",
+        "{side}_foot": "mixamorig:{S}ToeBase",
+        "spine1": "mixamorig:Spine",
+        "spine2": "mixamorig:Spine1",
+        "spine3": "mixamorig:Spine2",
+        "neck": "mixamorig:Neck",
+        "head": "mixamorig:Head",
+        "{side}_collar": "mixamorig:{S}Shoulder",
+        "{side}_shoulder": "mixamorig:{S}Arm",
+        "{side}_elbow": "mixamorig:{S}ForeArm",
+        "{side}_wrist": "mixamorig:{S}Hand",
+    },
+    ("l", "Left"),
+    ("r", "Right"),
+)
+# Unreal Engine 4 mannequin (pelvis, spine_01..03, neck_01, clavicle_l, upperarm_l, lowerarm_l, hand_l, thigh_l,
+# calf_l, foot_l, ball_l); UE5's Manny has spine_01..05 and neck_01..02 and takes the middle and top spine joints.
+_UE4 = _sided(
+    {
+        "pelvis": "pelvis",
+        "{side}_hip": "thigh_{s}",
+        "{side}_knee": "calf_{s}",
+        "{side}_ankle": "foot_{s}",
+        "{side}_foot": "ball_{s}",
+        "spine1": "spine_01",
+        "spine2": "spine_02",
+        "spine3": "spine_03",
+        "neck": "neck_01",
+        "head": "head",
+        "{side}_collar": "clavicle_{s}",
+        "{side}_shoulder": "upperarm_{s}",
+        "{side}_elbow": "lowerarm_{s}",
+        "{side}_wrist": "hand_{s}",
+    },
+    ("l", "l"),
+    ("r", "r"),
+)
+_UE5 = dict(_UE4, spine2="spine_03", spine3="spine_05")
+
 JOINT_MAPS: dict[str, dict[str, str | tuple[str, str]]] = {
     "cmu_mb": _CMU_MB,
     "cmu_max": _CMU_MAX,
@@ -295,6 +342,9 @@ JOINT_MAPS: dict[str, dict[str, str | tuple[str, str]]] = {
     "bandai": _BANDAI,
     "lafan1": _LAFAN1,
     "rigify": _RIGIFY,
+    "mixamo": _MIXAMO,
+    "ue5_manny": _UE5,
+    "ue4_mannequin": _UE4,
 }
 
 

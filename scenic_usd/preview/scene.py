@@ -87,6 +87,7 @@ class MotionTrack:
     body_faces: np.ndarray | None  # (F, 3) of the skinned body, None: draw the skeleton
     body_color: tuple[float, float, float] = DEFAULT_BODY_COLOR
     ground: np.ndarray | None = None  # (T,) height of the walkable surface under the pelvis (NaN: none)
+    pelvis_index: int = 0  # the pelvis joint: the root for SMPL, the hips below a rig's root joint
     _poser: "_BodyPoser | None" = field(default=None, repr=False)
 
     @property
@@ -95,7 +96,7 @@ class MotionTrack:
 
     @property
     def pelvis(self) -> np.ndarray:
-        return self.joints[:, 0]
+        return self.joints[:, self.pelvis_index]
 
     def body_points(self, i: int) -> np.ndarray | None:
         """Skinned body vertices (V, 3) at frame index ``i`` (not time code), or None."""
@@ -476,6 +477,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
     to_world = np.array(xf.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
     m = to_world @ frame.matrix  # row vectors: skel space -> world -> internal
 
+    pelvis, forward = _rig_pelvis(skel_query, names, parents, m)
     joints = np.empty((len(frames), len(order), 3))
     facing = np.empty(len(frames))
     for i, t in enumerate(frames):
@@ -483,7 +485,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
         if len(xfs) != len(order):
             raise InputError(where, f"skeleton has {len(order)} joints but the animation gave {len(xfs)}")
         joints[i] = xfs[:, 3, :3] @ m[:3, :3] + m[3, :3]
-        x_axis = xfs[0, 0, :3] @ m[:3, :3]  # pelvis +X (the rest facing) in internal axes
+        x_axis = forward @ xfs[pelvis, :3, :3] @ m[:3, :3]  # the pelvis' rest facing, posed, in internal axes
         facing[i] = np.arctan2(x_axis[1], x_axis[0])
     if not np.isfinite(joints).all():
         raise InputError(where, "the animation has NaN or infinite joint transforms")
@@ -517,7 +519,31 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
                 color = tuple(float(v) for v in colors.mean(0))
     return MotionTrack(frames=frames, joint_names=names, parents=parents, joints=joints, facing=facing,
                        contacts=contacts, contact_joints=contact_joints, texts=texts, body_faces=faces,
-                       body_color=color, _poser=poser)
+                       body_color=color, pelvis_index=pelvis, _poser=poser)
+
+
+def _rig_pelvis(skel_query, names: list[str], parents: np.ndarray, m: np.ndarray) -> tuple[int, np.ndarray]:
+    """(pelvis joint, its rest facing in its own frame, a row vector). SMPL's pelvis is the root
+    and faces its +X; any other skeleton (a rig from ``scenic-usd retarget``) is read by its rest
+    pose (``rig.joint_map.structural_map``): the pelvis where the legs meet, facing left x up
+    from its hips."""
+    x = np.array([1.0, 0.0, 0.0])
+    if "left_hip" in names and "right_hip" in names:
+        return 0, x
+    from scenic_usd.rig.joint_map import structural_map
+
+    rest = np.array(skel_query.ComputeJointSkelTransforms(Usd.TimeCode.Default(), True), dtype=np.float64)
+    pos = rest[:, 3, :3] @ m[:3, :3] + m[3, :3]
+    found = structural_map(parents, pos, float(pos[:, 2].min()))
+    if not {0, 1, 2} <= set(found):
+        return 0, x
+    pelvis = found[0]
+    left = pos[found[1]] - pos[found[2]]
+    fwd = np.cross(left, [0.0, 0.0, 1.0])  # left x up
+    if np.linalg.norm(fwd) < 1e-9:
+        return pelvis, x
+    fwd_skel = (fwd / np.linalg.norm(fwd)) @ np.linalg.inv(m[:3, :3])  # internal -> skeleton space
+    return pelvis, fwd_skel @ np.linalg.inv(rest[pelvis, :3, :3])  # -> the pelvis' own frame
 
 
 def _ground_under(stage: Usd.Stage, pelvis: np.ndarray) -> np.ndarray | None:
@@ -533,10 +559,12 @@ def _ground_under(stage: Usd.Stage, pelvis: np.ndarray) -> np.ndarray | None:
 
 
 def _find_skel_root(stage: Usd.Stage) -> Usd.Prim | None:
+    """The first visible SkelRoot under the character (else anywhere): a retargeted shot hides the
+    SMPL proxy and shows the user's rig beside it (``scenic-usd retarget``)."""
     char = character_prim(stage)
     for start in ([char] if char is not None else []) + [stage.GetPseudoRoot()]:
         for p in Usd.PrimRange(start):
-            if p.IsA(UsdSkel.Root):
+            if p.IsA(UsdSkel.Root) and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible:
                 return p
     return None
 
