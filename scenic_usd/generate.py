@@ -30,7 +30,7 @@ from pxr import Usd
 import scenic_usd
 from scenic_usd.errors import InputError
 from scenic_usd.goal import Goal
-from scenic_usd.io.atomic import staging_dir
+from scenic_usd.io.atomic import publish_dir, staging_dir
 from scenic_usd.io.hashing import file_sha256
 from scenic_usd.stage import goals as stage_goals
 from scenic_usd.stage.character import CharacterStart, read_character
@@ -303,10 +303,7 @@ def _write_locked(result: GenerateResult, stage_path: Path, output: Path | None,
         # Each run gets its own folder named by its content; the atomic rename of the root
         # layer is the commit point. A crash before it leaves the old stage and old samples.
         run_dir = samples_dir / digest.hexdigest()[:16]
-        if run_dir.exists():
-            shutil.rmtree(staging)
-        else:
-            os.replace(staging, run_dir)
+        if publish_dir(staging, run_dir):
             created = run_dir
         final_layers = [run_dir / f"{sample_name(i)}.usdc" for i in range(len(result.samples))]
         written = compose_samples(stage_path, kept + final_layers, frames, output_path=output, guide=result.route,

@@ -31,7 +31,7 @@ from typing import Callable
 
 import scenic_usd
 from scenic_usd.errors import InputError
-from scenic_usd.io.atomic import staging_dir
+from scenic_usd.io.atomic import publish_dir, staging_dir
 from scenic_usd.rig.joint_map import RigJointMap, build_joint_map, read_map_file
 from scenic_usd.rig.layers import Shot, read_shot
 from scenic_usd.rig.rig import Rig, load_rig
@@ -187,10 +187,7 @@ def _write_locked(result: RetargetResult, plan: RetargetPlan, root_layer: Path, 
             names.append(s.variant)
             bounds.append(bound)
         run_dir = folder / digest.hexdigest()[:16]
-        if run_dir.exists():
-            shutil.rmtree(staging)
-        else:
-            os.replace(staging, run_dir)
+        if publish_dir(staging, run_dir):
             created = run_dir
         rig_file = run_dir / rig_name if rig.layer is not None else Path(rig.source).resolve()
         layers = [(n, run_dir / f"{n}.usdc") for n in names]

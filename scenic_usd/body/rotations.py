@@ -17,6 +17,7 @@ gradients at angle 0). Every function also accepts numpy arrays and then returns
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from scenic_usd.body._arrays import numpy_in_out
@@ -248,3 +249,20 @@ def euler_to_matrix(angles: torch.Tensor, order: str = "ZYX") -> torch.Tensor:
     if order.isupper():
         return mats[0] @ mats[1] @ mats[2]
     return mats[2] @ mats[1] @ mats[0]
+
+
+# --------------------------------------------------------------------------- polar
+
+
+def nearest_rotation(a: np.ndarray) -> np.ndarray:
+    """Nearest rotation(s) to (..., 3, 3) matrices (scale and shear removed: the polar factor, by SVD,
+    with the sign fixed so the result is a rotation, not a reflection). numpy in, numpy out."""
+    gram = np.swapaxes(a, -1, -2) @ a
+    if np.abs(gram - np.eye(3)).max() < 1e-5 and np.all(np.linalg.det(a) > 0):
+        return a.copy()  # already rotations (unit scales): skip the SVD
+    u, _, vt = np.linalg.svd(a)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return u @ vt

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -47,6 +48,18 @@ def staging_dir(parent: str | os.PathLike, prefix: str = ".staging.") -> Path:
     path = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     os.chmod(path, 0o777 & ~_umask())
     return path
+
+
+def publish_dir(staging: str | os.PathLike, target: str | os.PathLike) -> bool:
+    """Rename the filled ``staging`` folder to ``target`` (a name from its content's hash), or,
+    when ``target`` already exists (the same content, written before), drop the staged copy.
+    True when this call created ``target`` (so a failure before the caller's commit point may
+    remove it: nothing refers to it yet)."""
+    if Path(target).exists():
+        shutil.rmtree(staging)
+        return False
+    os.replace(staging, target)
+    return True
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:

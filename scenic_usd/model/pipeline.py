@@ -588,32 +588,13 @@ class ScenicPipeline:
         return pos.astype(np.float32), rot.astype(np.float32), con.astype(np.float32)
 
     # ------------------------------------------------------------------ rollout
-    @torch.no_grad()
-    def __call__(
-        self,
-        goals: Sequence[Goal],
-        surface=None,
-        start: Sequence[float] = (0.0, 0.0, 0.0),
-        start_heading_deg: float = 0.0,
-        seed_motion: dict | None = None,
-        config: RolloutConfig | None = None,
-        progress: Callable[[ProgressEvent], None] | None = None,
-        planner=None,
-        **overrides,
-    ) -> GenerationResult:
-        """Generate motion visiting ``goals`` in order (the steps of the module docstring).
-
-        surface: a ``SurfaceField`` (or anything with ``height_below``), or None for flat
-        ground at the start's height. start: ground position (x, y, z) of the character;
-        seed_motion: optional dict with ``root_pos`` (F, 3) and ``local_rot`` (F, 22, 3, 3)
-        (and ``contacts`` (F, 4)), F >= 10, replacing the standing start. planner: a
-        ``scene.planner.NavGrid``: each segment's sub-goal is then one reach along a path planned
-        from where the character is (None: along the straight line to the goal). ``overrides``
-        set ``RolloutConfig`` fields.
-        """
-        cfg = replace(config or RolloutConfig(), **overrides)
-        return self.rollouts(goals, surface, start, start_heading_deg, seed_motion, cfg, progress, planner,
-                             seeds=[cfg.seed])[0]
+    def __call__(self, goals: Sequence[Goal], *args, **kwargs) -> GenerationResult:
+        """One sample (seed: ``config.seed``, or the ``seed=`` override): ``rollouts`` with that one
+        seed; the arguments are ``rollouts``'s."""
+        cfg = kwargs.pop("config", None) or RolloutConfig()
+        fields_ = set(RolloutConfig.__dataclass_fields__)
+        cfg = replace(cfg, **{k: kwargs.pop(k) for k in list(kwargs) if k in fields_})
+        return self.rollouts(goals, *args, config=cfg, seeds=[cfg.seed], **kwargs)[0]
 
     @torch.no_grad()
     def rollouts(
@@ -629,11 +610,20 @@ class ScenicPipeline:
         seeds: Sequence[int] = (0,),
         **overrides,
     ) -> list[GenerationResult]:
-        """One sample per seed, generated together: each segment of every sample still running
-        goes through the denoiser and the guidance in one batch, each with its own noise
-        stream (``torch.Generator(seed)``), so a sample is the one ``__call__`` with its seed
-        gives, whatever else runs beside it (to float rounding); a sample that has reached its
-        last goal drops out of the batch. Arguments as ``__call__`` (``config.seed`` is not used)."""
+        """Generate motion visiting ``goals`` in order (the steps of the module docstring), one
+        sample per seed, together: each segment of every sample still running goes through the
+        denoiser and the guidance in one batch, each with its own noise stream
+        (``torch.Generator(seed)``), so a sample is the one ``__call__`` with its seed gives,
+        whatever else runs beside it (to float rounding); a sample that has reached its last goal
+        drops out of the batch.
+
+        surface: a ``SurfaceField`` (or anything with ``height_below``), or None for flat
+        ground at the start's height. start: ground position (x, y, z) of the character;
+        seed_motion: optional dict with ``root_pos`` (F, 3) and ``local_rot`` (F, 22, 3, 3)
+        (and ``contacts`` (F, 4)), F >= 10, replacing the standing start. planner: a
+        ``scene.planner.NavGrid``: each segment's sub-goal is then one reach along a path planned
+        from where the character is (None: along the straight line to the goal). ``overrides``
+        set ``RolloutConfig`` fields (``config.seed`` is not used: ``seeds`` are)."""
         cfg = replace(config or RolloutConfig(), **overrides)
         goals = list(goals)
         if not goals:

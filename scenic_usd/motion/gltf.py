@@ -74,7 +74,7 @@ from pathlib import Path
 import numpy as np
 import pygltflib
 
-from scenic_usd.body.rotations import quaternion_slerp
+from scenic_usd.body.rotations import nearest_rotation, quaternion_slerp
 from scenic_usd.errors import InputError
 from scenic_usd.io.compressed import read_bytes, strip_gz
 from scenic_usd.motion.bvh import Y_UP_TO_Z_UP
@@ -303,7 +303,7 @@ class GLTFFile:
             if np.linalg.det(a) < 0:
                 s[0] = -s[0]
             r = a / np.where(np.abs(s) > 1e-12, s, 1.0)
-            return t, _matrix_to_quat_xyzw(_polar(r)), s
+            return t, _matrix_to_quat_xyzw(nearest_rotation(r)), s
         t = np.asarray(n.translation if n.translation is not None else (0, 0, 0), dtype=np.float64)
         q = np.asarray(n.rotation if n.rotation is not None else (0, 0, 0, 1), dtype=np.float64)
         s = np.asarray(n.scale if n.scale is not None else (1, 1, 1), dtype=np.float64)
@@ -312,19 +312,6 @@ class GLTFFile:
         nq = np.linalg.norm(q)
         q = q / nq if nq > 1e-12 else np.array([0.0, 0, 0, 1])
         return t, q, s
-
-
-def _polar(a: np.ndarray) -> np.ndarray:
-    """Nearest rotation(s) to (..., 3, 3) matrices (scale and shear removed)."""
-    gram = np.swapaxes(a, -1, -2) @ a
-    if np.abs(gram - np.eye(3)).max() < 1e-5 and np.all(np.linalg.det(a) > 0):
-        return a.copy()  # already rotations (unit scales): skip the SVD
-    u, _, vt = np.linalg.svd(a)
-    d = np.sign(np.linalg.det(u @ vt))
-    d = np.where(d == 0, 1.0, d)
-    u = u.copy()
-    u[..., :, 2] *= d[..., None]
-    return u @ vt
 
 
 def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -598,7 +585,7 @@ def load_gltf_animations(path: str | os.PathLike, skin: int = 0, fps: float | No
     rest_s = np.array([r[2] for r in rest + rest_above])
     w_rest = world(rest_t[None], rest_q[None], rest_s[None])[0]
     p_rest = w_rest[:, :3, 3]
-    g_rest = _polar(w_rest[:, :3, :3])
+    g_rest = nearest_rotation(w_rest[:, :3, :3])
     offsets = np.zeros((len(nodes), 3))
     for k in range(1, len(nodes)):
         offsets[k] = p_rest[k] - p_rest[parents[k]]
@@ -650,7 +637,7 @@ def load_gltf_animations(path: str | os.PathLike, skin: int = 0, fps: float | No
                         f"({', '.join(g.nodes[n].name or str(n) for n in bad_scale[:4])})")
         w = world(tr, qr, sc)
         pos = w[..., :3, 3]
-        grot = _polar(w[..., :3, :3]) @ np.swapaxes(g_rest, -1, -2)  # G(t) G_rest^T
+        grot = nearest_rotation(w[..., :3, :3]) @ np.swapaxes(g_rest, -1, -2)  # G(t) G_rest^T
         local = grot.copy()
         for k in range(1, len(nodes)):
             local[:, k] = np.swapaxes(grot[:, parents[k]], -1, -2) @ grot[:, k]

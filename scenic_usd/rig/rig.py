@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
+from scenic_usd.body.rotations import nearest_rotation
 from scenic_usd.errors import InputError
 from scenic_usd.stage.contract import StageFrame, USD_SUFFIXES, usd_error_message
 from scenic_usd.stage.prims import child_name
@@ -46,14 +47,7 @@ __all__ = ["Rig", "load_rig", "read_usd_rig", "gltf_rig_layer", "polar", "RIG_SU
 RIG_SUFFIXES = USD_SUFFIXES + (".glb", ".gltf", ".glb.gz", ".gltf.gz")
 
 
-def polar(a: np.ndarray) -> np.ndarray:
-    """Nearest rotations to (..., 3, 3) matrices (scale removed)."""
-    u, _, vt = np.linalg.svd(a)
-    d = np.sign(np.linalg.det(u @ vt))
-    d = np.where(d == 0, 1.0, d)
-    u = u.copy()
-    u[..., :, 2] *= d[..., None]
-    return u @ vt
+polar = nearest_rotation  # the one owner: body.rotations
 
 
 def _np(m) -> np.ndarray:
