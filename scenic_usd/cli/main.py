@@ -28,18 +28,10 @@ def _register_commands() -> None:
     from scenic_usd.cli import batch
     from scenic_usd.cli import retarget as retarget_cli
 
-    cli.add_command(stage.inspect_cmd)
-    cli.add_command(stage.validate_cmd)
-    cli.add_command(goals.goals)
-    cli.add_command(convert.convert)
-    cli.add_command(dataset.dataset)
-    cli.add_command(train.train_cmd)
-    cli.add_command(generate.generate_cmd)
-    cli.add_command(preview.preview)
-    cli.add_command(eval_cli.eval_cmd)
-    cli.add_command(eval_cli.train_recogniser_cmd)
-    cli.add_command(batch.batch)
-    cli.add_command(retarget_cli.retarget_cmd)
+    for command in (stage.inspect_cmd, stage.validate_cmd, goals.goals, convert.convert, dataset.dataset,
+                    train.train_cmd, generate.generate_cmd, retarget_cli.retarget_cmd, preview.preview,
+                    eval_cli.eval_cmd, eval_cli.train_recogniser_cmd, batch.batch):
+        cli.add_command(command)
 
 
 _register_commands()
