@@ -3,7 +3,7 @@
 Rows: generated frames per second with DDPM over all the schedule's steps and with DDIM (20
 steps), both with the final-step physics guidance; the DDPM rate as a ratio of the bound the
 denoiser alone allows (its forwards per 30 new frames, timed in the same run; issue 14 asks
->= 0.7); four samples generated as one batch (``ScenicPipeline.rollouts``, what ``--samples 4``
+>= 0.7); eight samples generated as one batch (``ScenicPipeline.rollouts``, what ``--samples 8``
 and the eval's repeats do) against the one-sample rate; the shares of the final-step guidance and of the contact clean-up in the DDPM run;
 one denoiser forward (batch 1); and the peak resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
 folder); without either, an untrained default-size denoiser (speed does not depend on the
@@ -114,9 +114,9 @@ def run() -> list[dict]:
     # --samples N: the samples as one batch (issue 22) against one after another, same run
     single = rows[0]["value"]
     t = time.perf_counter()
-    runs = pipe.rollouts(goals, max_segments=2, include_seed=False, seeds=[0, 1, 2, 3])
+    runs = pipe.rollouts(goals, max_segments=2, include_seed=False, seeds=list(range(8)))
     batch_rate = sum(r.num_frames for r in runs) / (time.perf_counter() - t)
-    rows.append({"name": "generated frames/s, 4 samples in one batch, DDPM + guidance", "value": batch_rate,
+    rows.append({"name": "generated frames/s, 8 samples in one batch, DDPM + guidance", "value": batch_rate,
                  "unit": "frames/s", "note": f"{batch_rate / single:.2f}x the one-sample rate above"})
     m = pipe.model
     x = torch.randn(1, 40, 139)
