@@ -288,3 +288,21 @@ def test_bad_arguments():
         plan_path(g, (0.5, float("nan")), (1.0, 1.0))
     p = plan_path(g, (1.0, 1.0), (1.0, 1.0))
     assert p.length == 0.0 and len(p.subgoals(0.5)) == 1
+
+
+def test_next_corner_is_the_bend_still_ahead():
+    """The rollout's final approach walks straight at the goal; with a bend of the path still
+    ahead (a goal beyond a table corner) it rounds the bend first (``next_corner``)."""
+    sup, blk = flat_grid(10, 6)
+    paint(blk, 4.9, 0.0, 5.1, 6.0)  # the wall with a door of test_wall_with_door
+    paint(blk, 4.9, 4.0, 5.1, 5.0, value=False)
+    g = NavGrid.from_arrays(sup, cell=CELL, blocked=blk)
+    p = plan_path(g, (2.0, 1.0), (8.0, 1.0))
+    first = p.next_corner((2.0, 1.0))
+    assert first is not None and np.allclose(first[:2], p.points[1, :2])
+    assert first[3] == pytest.approx(math.atan2(*(p.points[2, :2] - p.points[1, :2])[::-1]))
+    beyond = p.points[-2, :2] + 0.5 * (p.points[-1, :2] - p.points[-2, :2])  # on the last leg
+    assert p.next_corner(beyond) is None  # nothing left to round: straight to the goal
+    sup, blk = flat_grid(10, 10)
+    straight = plan_path(NavGrid.from_arrays(sup, cell=CELL, blocked=blk), (1.0, 1.0), (8.0, 7.0))
+    assert straight.next_corner((1.0, 1.0)) is None

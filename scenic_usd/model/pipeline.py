@@ -279,8 +279,8 @@ def foot_ground_fn(surface):
 
 def _planned_subgoal(planner, cur, goal, reach: float):
     """((x, y, support z, heading) one reach along the planned path, path length left from the
-    character to the goal), or None (no planner, or no path from where the character stands
-    now, e.g. it cut a corner into an obstacle's margin: that segment then aims straight)."""
+    character to the goal, the path), or None (no planner, or no path from where the character
+    stands now, e.g. it cut a corner into an obstacle's margin: that segment then aims straight)."""
     if planner is None:
         return None
     from scenic_usd.scene.planner import PLAN_SNAP_M, PlanningError, plan_path
@@ -292,7 +292,7 @@ def _planned_subgoal(planner, cur, goal, reach: float):
                          goal_name=goal.name, snap=PLAN_SNAP_M)
     except PlanningError:
         return None
-    return path.next_subgoal(xy, reach), path.length - path.project(xy)
+    return path.next_subgoal(xy, reach), path.length - path.project(xy), path
 
 
 class ScenicPipeline:
@@ -392,9 +392,14 @@ class ScenicPipeline:
         at_goal = SubGoal(gxy, float(goal.position[2]), math.radians(goal.heading_deg), final=True)
         planned = _planned_subgoal(planner, cur, goal, reach)
         if planned is not None:  # along the path around obstacles (scene.planner), re-planned here
-            row, left = planned
+            row, left, path = planned
             if left <= reach + goal.tolerance_m:
-                return at_goal
+                # the final approach walks straight at the goal: round a bend still ahead first
+                # (a goal beyond a table corner was reached through the corner, 12 cm deep)
+                corner = path.next_corner(cur[:2].detach().cpu().numpy().astype(np.float64))
+                if corner is None:
+                    return at_goal
+                row = corner
             return SubGoal(torch.tensor(row[:2], dtype=torch.float32, device=dev), float(row[2]), float(row[3]),
                            final=False)
         dvec = gxy - cur[:2]

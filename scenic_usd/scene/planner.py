@@ -374,6 +374,21 @@ class PlannedPath:
         p, h = self.point_at(s)
         return np.array([p[0], p[1], float(self.grid.support_at(p)), float(h)])
 
+    def next_corner(self, xy, min_dist: float = 0.3) -> np.ndarray | None:
+        """(4,) x, y, z, heading of the first bend of the path still ahead of ``xy`` (a polyline
+        vertex before the goal, more than ``min_dist`` along the path beyond xy's projection),
+        facing along the leg that leaves it; None when the rest of the path is straight."""
+        if len(self.points) < 3:
+            return None
+        arc = self._arc()
+        ahead = np.flatnonzero(arc[1:-1] > self.project(xy) + min_dist) + 1
+        if len(ahead) == 0:
+            return None
+        k = int(ahead[0])
+        p = self.points[k, :2]
+        d = self.points[k + 1, :2] - p
+        return np.array([p[0], p[1], float(self.grid.support_at(p)), math.atan2(d[1], d[0])])
+
     def _goal_row(self, final_heading) -> np.ndarray:
         if final_heading is None:
             final_heading = self.goal_heading
