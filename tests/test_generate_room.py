@@ -174,3 +174,21 @@ def test_without_the_plan_the_same_shot_runs_into_the_furniture(room):
     straight = generate(room, GenerateOptions(seed=SEEDS[0], plan=False, **FAST), write=False)
     f = _measure(straight.samples[0])
     assert f["foot_on_top"] + f["inside_4cm"] > 3, f
+
+
+@pytest.mark.slow
+def test_a_goal_just_beyond_a_table_is_reached_around_its_corner(room, tmp_path):
+    """A goal 0.35 m past the coffee table: once it is within reach, the final approach used to
+    aim straight at it and cut through the table's corner (seed 0: 12 frames with a body point
+    more than 4 cm inside, 15.8 cm deep); now the segment rounds the bend of the path first."""
+    import shutil
+
+    from scenic_usd.generate import GenerateOptions, generate
+
+    stage = shutil.copy(room, tmp_path / "room.usda")
+    set_goals(stage, [Goal((0.0, 0.0, 0.0), 180.0, "a person walks forward"),
+                      Goal((-1.45, 0.0, 0.0), 180.0, "a person walks forward")])
+    sample = generate(stage, GenerateOptions(seed=0, **FAST), write=False).samples[0]
+    f = _measure(sample)
+    assert all(f["reached"]) and f["foot_on_top"] == 0
+    assert f["inside_4cm"] <= 3 and f["deepest"] < 0.04, f
