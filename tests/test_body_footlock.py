@@ -164,20 +164,6 @@ def test_a_noisy_channel_is_averaged_before_it_is_labelled():
     np.testing.assert_array_equal(clean_contacts(p, smooth_frames=1), clean_contacts(p))
 
 
-def test_support_puts_a_standing_foot_in_contact_whatever_the_channel():
-    t = 30
-    root = np.tile([0.0, 0.0, 0.9], (t, 1))
-    rot = np.broadcast_to(np.eye(3), (t, 22, 3, 3)).copy()
-    feet = forward_kinematics(root, rot)[0][:, [7, 8, 10, 11]]
-    ground = lambda pts: np.full(len(pts), float(feet[0, 2, 2] - 0.0145))  # noqa: E731 - toes on the floor
-    zero = np.zeros((t, 4))
-    assert clean_contacts(zero, feet=feet, height_fn=ground).sum() == 0
-    held = clean_contacts(zero, feet=feet, height_fn=ground, support=True)
-    assert held[:, 2:].all()  # the toes stand on the floor, still: in contact
-    lifted = lambda pts: ground(pts) - 0.2  # noqa: E731 - the same feet 20 cm above the floor
-    assert clean_contacts(zero, feet=feet, height_fn=lifted, support=True).sum() == 0
-
-
 # --------------------------------------------------------------------------- pins
 
 

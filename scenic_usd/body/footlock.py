@@ -206,7 +206,7 @@ def _moving_average(p: np.ndarray, frames: int) -> np.ndarray:
 def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off: float = 0.4,
                    feet: np.ndarray | None = None, fps: float = 30.0, height_fn: HeightFn | None = None,
                    heights=FOOT_HEIGHTS, max_height: float = 0.10, max_speed: float | None = 0.06,
-                   max_slide: float | None = 0.10, smooth_frames: int = 1, support: bool = False) -> np.ndarray:
+                   max_slide: float | None = 0.10, smooth_frames: int = 1) -> np.ndarray:
     """Stable 0/1 contact labels from a model's contact channel (method: module doc, step 1).
 
     contacts: (T, 4) probabilities or 0/1 (left heel, right heel, left toe, right toe).
@@ -218,9 +218,7 @@ def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off:
     test) is not in contact, and a contact run in which the foot slides further than
     ``max_slide`` metres is cut into pieces that one pin each can hold (``_split_slides``; None:
     never cut). smooth_frames: the probabilities are first averaged over that many frames
-    (centred; 1: as given). support (with ``feet``): a point that stands where the dataset's
-    own rule (``motion.contacts.foot_contacts``: within 3 cm of its standing height, slower than
-    1.5 cm a frame) puts it in contact is in contact, whatever the channel says.
+    (centred; 1: as given).
     Returns (T, 4) float64 in {0, 1}; every run >= min_run frames when T >= min_run.
     """
     p = np.asarray(contacts, dtype=np.float64)
@@ -234,15 +232,11 @@ def clean_contacts(contacts: np.ndarray, min_run: int = 3, on: float = 0.6, off:
         return np.zeros((0, 4))
     p = _moving_average(np.nan_to_num(p, nan=0.0), int(smooth_frames))
     if feet is not None:
-        from scenic_usd.motion.contacts import foot_contacts
-
         feet = np.asarray(feet, dtype=np.float64)
         if feet.shape != (len(p), 4, 3):
             raise ValueError(f"feet must be (T, 4, 3) = {(len(p), 4, 3)}, got {feet.shape}")
-        ground = _foot_ground(feet, height_fn, heights)
-        if support:
-            p = np.maximum(p, foot_contacts(feet, fps, ground=ground, heights=heights))
-        p = np.where(_evidence_veto(feet, ground, fps, heights, max_height, max_speed), 0.0, p)
+        p = np.where(_evidence_veto(feet, _foot_ground(feet, height_fn, heights), fps, heights, max_height, max_speed),
+                     0.0, p)
     state = _hysteresis(p, on, off)
     confidence = np.abs(2.0 * np.clip(p, 0.0, 1.0) - 1.0)
     out = np.stack([_drop_short_runs(state[:, k], confidence[:, k], min_run) for k in range(4)], axis=1)

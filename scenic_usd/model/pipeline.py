@@ -225,8 +225,7 @@ def stack_segments(segs: Sequence[Segment]) -> Segment:
         return segs[0]
     cat = lambda name: torch.cat([getattr(s, name) for s in segs])  # noqa: E731
     frame = Frame(torch.cat([s.frame.origin for s in segs]), torch.cat([s.frame.heading for s in segs]))
-    patch = HeightPatch(torch.cat([s.patch.heights for s in segs]), torch.cat([s.patch.cell for s in segs]),
-                        torch.cat([s.patch.center for s in segs]))
+    patch = HeightPatch.cat([s.patch for s in segs])
     goal_vec = None if segs[0].goal_vec is None else cat("goal_vec")
     path = [torch.cat([s.path[0] for s in segs]), torch.cat([s.path[1] for s in segs])]
     return Segment(segs[0].goal, segs[0].sub, frame, cat("target"), goal_vec, patch, cat("seed_x"), cat("text"),
@@ -259,6 +258,8 @@ FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far 
 CONTACT_MIN_RUN = 6  # frames: the shortest contact state the clean-up keeps (see ScenicPipeline.cleanup)
 CONTACT_BLEND = 6  # frames of blend in and out of a foot pin
 CONTACT_SMOOTH = 5  # frames over which the model's contact channel is averaged before it is labelled
+# how the contact channel becomes labels, for the guidance's contact term and the clean-up alike
+CONTACT_LABELS = {"min_run": CONTACT_MIN_RUN, "smooth_frames": CONTACT_SMOOTH}
 
 
 def foot_ground_fn(surface):
@@ -521,13 +522,12 @@ class ScenicPipeline:
         for b in range(len(joints)):
             feet = joints[b][:, list(FOOT_JOINTS)].double().cpu().numpy()
 
-            def ground(points, b=b):
-                xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=patch.heights.device)
-                row = HeightPatch(patch.heights[b:b + 1], patch.cell[b:b + 1], patch.center[b:b + 1])
+            def ground(points, row=patch[b]):
+                xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=row.heights.device)
                 return row.sample(xy[None])[0].double().cpu().numpy()
 
-            out.append(clean_contacts(con[b].double().cpu().numpy(), min_run=CONTACT_MIN_RUN, feet=feet,
-                                      fps=float(self.bundle.fps), height_fn=ground, smooth_frames=CONTACT_SMOOTH))
+            out.append(clean_contacts(con[b].double().cpu().numpy(), feet=feet, fps=float(self.bundle.fps),
+                                      height_fn=ground, **CONTACT_LABELS))
         return torch.as_tensor(np.stack(out), dtype=con.dtype, device=con.device)
 
     def accept_frames(self, state: RolloutState, seg: Segment, x0: torch.Tensor, last_goal: bool,
@@ -588,8 +588,7 @@ class ScenicPipeline:
         # channel made pins engage and release every few frames (on the rough sample the feet's
         # jerk went 164 -> 446 m/s^3, the body's 119 -> 192; with 6 and 6: 159).
         pos, rot, con = cleanup_motion(pos, rot, con, height_fn=foot_ground_fn(surface), fps=float(self.bundle.fps),
-                                       snap_pins=False, min_run=CONTACT_MIN_RUN, blend_frames=CONTACT_BLEND,
-                                       smooth_frames=CONTACT_SMOOTH)
+                                       snap_pins=False, blend_frames=CONTACT_BLEND, **CONTACT_LABELS)
         return pos.astype(np.float32), rot.astype(np.float32), con.astype(np.float32)
 
     # ------------------------------------------------------------------ rollout

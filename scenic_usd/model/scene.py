@@ -96,6 +96,16 @@ class HeightPatch:
     def to(self, device) -> "HeightPatch":
         return HeightPatch(self.heights.to(device), self.cell.to(device), self.center.to(device))
 
+    def __getitem__(self, b: int) -> "HeightPatch":
+        """Row ``b`` as a batch of one."""
+        return HeightPatch(self.heights[b:b + 1], self.cell[b:b + 1], self.center[b:b + 1])
+
+    @classmethod
+    def cat(cls, patches) -> "HeightPatch":
+        """Patches of one raster size as one batch, in order."""
+        return cls(torch.cat([p.heights for p in patches]), torch.cat([p.cell for p in patches]),
+                   torch.cat([p.center for p in patches]))
+
     def expand(self, b: int) -> "HeightPatch":
         """Repeat a single patch for a batch of b."""
         if len(self) == b:

@@ -19,8 +19,7 @@ at frame t when both hold:
   threshold is a real speed and 120 fps data is not 4x stricter.
 
 The ground is a constant height, a callable ``ground(xy) -> z`` for terrain (vectorised:
-(N, 2) -> (N,)), a (T, 4) array of the ground below each point (looked up by the caller, e.g.
-per storey), or None: a per-clip estimate, the ``ground_percentile`` (5 %) of the lowest
+(N, 2) -> (N,)), or None: a per-clip estimate, the ``ground_percentile`` (5 %) of the lowest
 sole height over the four points, ``min_k(z_k - height_k)``, which also absorbs a constant
 error in ``heights``. On uneven terrain pass the terrain.
 """
@@ -72,8 +71,6 @@ def foot_contacts(
         g = np.full((t, 4), estimate_ground(feet, heights, ground_percentile))
     elif callable(ground):
         g = np.asarray(ground(feet[..., :2].reshape(-1, 2)), dtype=np.float64).reshape(t, 4)
-    elif np.ndim(ground) == 2:  # the ground below each point, looked up by the caller
-        g = np.asarray(ground, dtype=np.float64).reshape(t, 4)
     else:
         g = np.full((t, 4), float(ground))
     low = (feet[..., 2] - g - heights[None, :]) < height_tol
