@@ -98,3 +98,37 @@ def test_ablation_runs_and_bad_options(data, tmp_path):
         train(data, tmp_path / "bad", {"no_such_option": 1}, text_encoder=FakeEncoder(), progress=False)
     with pytest.raises(ValueError):
         load_model(tmp_path / "nothing-here")
+
+
+def test_interaction_model_trains_on_the_windows_with_an_object(data, tmp_path):
+    """``--model interaction``: only windows with a seat or lie box train; the model has the object
+    token and no height tokens, and ships its basis points."""
+    from scenic_usd.data.objects import Box, pack_boxes
+    from scenic_usd.errors import InputError
+    from scenic_usd.model.objects import OBJECT_DIM, basis_points
+    from scenic_usd.train.dataset import InteractionWindows
+
+    root = tmp_path / "sit"
+    shutil.copytree(data, root)
+    for path in sorted(root.glob("*/shard_*.npz")):
+        with np.load(path) as z:
+            arrays = dict(z)
+        w = len(arrays["root_pos"])
+        boxes = np.zeros((w, 16, 8), np.float32)
+        for i in range(0, w, 2):  # every other window sits on a chair at its end
+            x, y = arrays["root_pos"][i, -1, :2]
+            boxes[i] = pack_boxes([Box((float(x), float(y), 0.22), (0.22, 0.22, 0.22), 0.3 * i, "seat")])
+        arrays["boxes"] = boxes
+        np.savez(path, **arrays)
+    windows = InteractionWindows.of(MotionWindows(root, "train"))
+    assert len(windows) == 24 and windows.object_bps.shape[1:] == (512,)
+    np.testing.assert_allclose(windows.object_frame[:3, 3], [0.0, 0.6, 1.2], atol=1e-6)  # the seat's facing
+    m = train(root, tmp_path / "run", {**SMALL, "steps": 3, "object_dim": OBJECT_DIM, "scene_embedding": False},
+              text_encoder=FakeEncoder(), progress=False)
+    assert m["steps"] == 3 and np.isfinite(m["test"]["loss"])
+    model, bundle = load_model(tmp_path / "run")
+    assert model.object_in is not None and model.scene_in is None and bundle.stand_seed is None
+    np.testing.assert_array_equal(bundle.object_basis, basis_points())
+    with pytest.raises(InputError, match="no windows with an interaction object"):
+        train(data, tmp_path / "none", {**SMALL, "steps": 1, "object_dim": OBJECT_DIM, "scene_embedding": False},
+              text_encoder=FakeEncoder(), progress=False)

@@ -27,11 +27,14 @@ def _value(text: str):
 @click.option("--batch-size", type=int, default=None, help="Windows per process and step.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="Where to train.")
 @click.option("--set", "overrides", multiple=True, metavar="NAME=VALUE", help="Any config field, e.g. --set width=192.")
+@click.option("--model", "kind", type=click.Choice(["navigation", "interaction"]), default="navigation", show_default=True,
+              help="navigation: goals and terrain; interaction: sit / lie, conditioned on the target object "
+                   "(trains on the windows with fitted seats or lying surfaces).")
 @click.option("--no-canonicalization", is_flag=True, help="Ablation: canonicalise to the first frame, goal as a token.")
 @click.option("--no-scene-embedding", is_flag=True, help="Ablation: no scene tokens.")
 @click.option("--fresh", is_flag=True, help="Ignore existing checkpoints in --out.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Show the progress bar (rate, ETA).")
-def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrides, no_canonicalization,
+def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrides, kind, no_canonicalization,
               no_scene_embedding, fresh, progress):
     """Train the SCENIC diffusion model; checkpoints are safetensors + JSON, resumed automatically.
 
@@ -39,6 +42,7 @@ def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrid
     Example:
       scenic-usd dataset build --source ../shared/data -o data/scenic
       scenic-usd train --data data/scenic --out runs/base --steps 6000
+      scenic-usd train --data data/scenic --out runs/sit --model interaction --steps 4000
       torchrun --nproc_per_node 8 -m scenic_usd.cli.main train --data data/scenic --out runs/big --device cuda
     """
     from scenic_usd.train.loop import train
@@ -59,6 +63,12 @@ def train_cmd(data_dir, out_dir, config_file, steps, batch_size, device, overrid
     for key, value in (("steps", steps), ("batch_size", batch_size), ("device", device)):
         if value is not None:
             over[key] = value
+    if kind == "interaction":
+        from scenic_usd.model.objects import OBJECT_DIM
+
+        if no_canonicalization or no_scene_embedding:
+            raise InputError("--model", "the ablation flags are for the navigation model")
+        over.update(object_dim=OBJECT_DIM, scene_embedding=False)
     if no_canonicalization:
         over["canonicalization"] = False
     if no_scene_embedding:

@@ -26,11 +26,13 @@ import numpy as np
 
 from scenic_usd.motion._rot import wrap_angle, yaw_matrix
 
-__all__ = ["Box", "ObjectTrack", "BOX_KINDS", "TERRAIN_KINDS", "MAX_BOXES", "pack_boxes", "unpack_boxes",
-           "transform_boxes", "mirror_boxes", "rasterize", "box_top", "points_in_box"]
+__all__ = ["Box", "ObjectTrack", "BOX_KINDS", "TERRAIN_KINDS", "INTERACTION_KINDS", "MAX_BOXES", "pack_boxes",
+           "unpack_boxes", "transform_boxes", "mirror_boxes", "rasterize", "box_top", "points_in_box",
+           "box_triangles", "interaction_frame"]
 
 BOX_KINDS = ("none", "seat", "backrest", "lie", "obstacle", "step")
 TERRAIN_KINDS = frozenset({"obstacle", "step"})
+INTERACTION_KINDS = frozenset({"seat", "backrest", "lie"})
 MAX_BOXES = 16  # per window: a flight of stairs in a 5.4 m patch has up to ~16 steps
 
 
@@ -135,3 +137,43 @@ def rasterize(boxes: list[Box], size: int, cell: float, floor: float = 0.0) -> n
         if b.kind in TERRAIN_KINDS:
             h = np.maximum(h, box_top(b, xy))
     return h.reshape(size, size).astype(np.float32)
+
+
+_UNIT_CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+_CUBE_FACES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+
+
+def box_triangles(boxes: list[Box]) -> np.ndarray:
+    """(12 * len(boxes), 3, 3) the boxes' surfaces as triangles (the mesh the object features of a
+    training window are computed from, as a stage object's are from its mesh)."""
+    tris = [((_UNIT_CUBE * b.half) @ yaw_matrix(b.yaw).T + np.asarray(b.centre))[_CUBE_FACES] for b in boxes]
+    return np.concatenate(tris) if tris else np.zeros((0, 3, 3))
+
+
+def interaction_frame(boxes: list[Box], root_xy: np.ndarray) -> tuple[float, float, float] | None:
+    """(x, y, yaw) of the object frame of a window's interaction object, or None without one.
+
+    The frame of the interaction model (``scenic_usd.model.objects``): origin under the centre of
+    the seat (or lying surface), +x the object's front. A ``seat``'s yaw is the seated hips'
+    facing (``data.interaction``), which is its front. A ``lie`` box's yaw is the body's long axis,
+    so its front is one of the two sides: the one the person is on (the approach or the get-up
+    side) at the window's first frame, else its last; a window that lies throughout takes the
+    left side (+90 deg).
+    """
+    seat = [b for b in boxes if b.kind == "seat"]
+    if seat:
+        b = seat[0]
+        return b.centre[0], b.centre[1], b.yaw
+    lie = [b for b in boxes if b.kind == "lie"]
+    if not lie:
+        return None
+    b = lie[0]
+    left = np.array([-np.sin(b.yaw), np.cos(b.yaw)])
+    side = 1.0
+    for xy in (root_xy[0], root_xy[-1]):
+        off = float((np.asarray(xy, dtype=np.float64) - np.asarray(b.centre[:2])) @ left)
+        if abs(off) > b.half[1]:
+            side = np.sign(off)
+            break
+    return b.centre[0], b.centre[1], float(wrap_angle(b.yaw + side * np.pi / 2))

@@ -6,7 +6,9 @@ text PCA (``bundle.pca.mean/components/scale``) and the PCA'd embeddings of the 
 (``bundle.known_text_emb``, rows in the order of ``config.json``'s ``known_texts``) with the
 typical distance each travels in 30 frames (``bundle.known_text_reach``, for sub-goal spacing)
 and the standing seed of a rollout (``bundle.stand_seed.root_pos/rot6d``, see
-``scenic_usd.model.seed``; absent in models exported before it existed).
+``scenic_usd.model.seed``; absent in models exported before it existed). An interaction model
+(``DenoiserConfig.object_dim`` > 0) also ships its object basis points
+(``bundle.object_basis``, see ``scenic_usd.model.objects``).
 ``config.json`` holds the denoiser config, the noise schedule, the class list, fps, the
 sub-goal reach and training info. Loading uses ``safetensors.torch.load_file`` and ``json``
 only: no pickle, nothing in the files can run code.
@@ -57,6 +59,7 @@ class ModelBundle:
     info: dict = field(default_factory=dict)
     stand_seed: tuple[np.ndarray, np.ndarray] | None = None  # (k, 3) root, (k, 22, 6) in the seed frame
     cfg_scale: float = 1.0  # the classifier-free text guidance generation uses unless told otherwise
+    object_basis: np.ndarray | None = None  # (512, 3) the interaction model's basis points
 
     def make_schedule(self) -> NoiseSchedule:
         return NoiseSchedule(**self.schedule)
@@ -78,6 +81,8 @@ class ModelBundle:
         if self.stand_seed is not None:
             for name, a in zip(("root_pos", "rot6d"), self.stand_seed):
                 out[f"bundle.stand_seed.{name}"] = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+        if self.object_basis is not None:
+            out["bundle.object_basis"] = torch.from_numpy(np.ascontiguousarray(self.object_basis, dtype=np.float32))
         return out
 
     def reach_for(self, embedding: np.ndarray) -> float:
@@ -109,6 +114,7 @@ class ModelBundle:
         emb = tensors.get("bundle.known_text_emb")
         reach = tensors.get("bundle.known_text_reach")
         seed = [tensors.get(f"bundle.stand_seed.{name}") for name in ("root_pos", "rot6d")]
+        basis = tensors.get("bundle.object_basis")
         return cls(
             config=DenoiserConfig.from_dict(cfg["denoiser"]),
             normalizer=Normalizer.from_arrays(sub("bundle.norm.")),
@@ -123,6 +129,7 @@ class ModelBundle:
             schedule=dict(cfg.get("schedule", {"num_steps": 100, "kind": "cosine"})),
             info=dict(cfg.get("info", {})),
             stand_seed=None if seed[0] is None else (seed[0].numpy(), seed[1].numpy()),
+            object_basis=None if basis is None else basis.numpy(),
         )
 
 

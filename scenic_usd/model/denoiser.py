@@ -2,12 +2,16 @@
 
 Token layout (``DenoiserConfig`` width ``d``)::
 
-    [ t ]  [ goal ]?  [ frame 0 ] ... [ frame 9 ]  [ frame 10 ] ... [ frame 39 ]
+    [ t ]  [ goal | object ]?  [ frame 0 ] ... [ frame 9 ]  [ frame 10 ] ... [ frame 39 ]
      diffusion        seed frames (clean)          future frames (noised x_t)
      step             ``goal`` only when canonicalization=False (the first-frame ablation)
 
 * ``t``: sinusoidal embedding of the integer diffusion step -> MLP -> one token (as MDM).
 * ``goal`` (ablation): Linear(5 -> d) of the goal's (x, y, z, cos, sin) in the first frame.
+* ``object`` (the interaction model, ``object_dim`` > 0): MLP(2048 -> d -> d) of the target
+  object's features (``scenic_usd.model.objects``), in the object's frame. The interaction model
+  has no height tokens (``scene_embedding=False``): the object takes the place of the goal and
+  the terrain, as in SCENIC's second model.
 * frame token n = Linear(139 -> d)(motion_n) + Linear(64 -> d)(text_n) + SceneMLP(145 -> d)(scene_n)
   + position_n + role (seed / future). Adding per-part projections is the same as
   concatenating the parts and projecting once, but lets ``scene_embedding=False`` simply drop
@@ -64,6 +68,11 @@ class DenoiserConfig:
     scene_dim: int = SCENE_DIM
     diffusion_steps: int = 100
     skip_connection: bool = True  # x0 = sqrt(abar) x_t + sqrt(1 - abar) F (needs alpha_bar); False: x0 = F
+    object_dim: int = 0  # > 0: the interaction model, conditioned on object features of this size
+
+    @property
+    def is_interaction(self) -> bool:
+        return self.object_dim > 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -100,10 +109,13 @@ class Denoiser(nn.Module):
             nn.Sequential(nn.Linear(c.scene_dim, d), nn.GELU(), nn.Linear(d, d)) if c.scene_embedding else None
         )
         self.goal_in = None if c.canonicalization else nn.Linear(GOAL_DIM, d)
+        self.object_in = (
+            nn.Sequential(nn.Linear(c.object_dim, d), nn.GELU(), nn.Linear(d, d)) if c.object_dim > 0 else None
+        )
         self.time_in = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         self.pos = nn.Parameter(torch.randn(c.n_frames, d) * 0.02)
         self.role = nn.Parameter(torch.randn(2, d) * 0.02)  # 0: seed, 1: future
-        self.extra_pos = nn.Parameter(torch.randn(2, d) * 0.02)  # t token, goal token
+        self.extra_pos = nn.Parameter(torch.randn(2, d) * 0.02)  # t token, goal (or object) token
         layer = nn.TransformerEncoderLayer(
             d, c.heads, dim_feedforward=c.ff_mult * d, dropout=c.dropout, activation="gelu",
             batch_first=True, norm_first=True,
@@ -114,7 +126,7 @@ class Denoiser(nn.Module):
 
     @property
     def num_special(self) -> int:
-        return 1 if self.goal_in is None else 2
+        return 1 if self.goal_in is None and self.object_in is None else 2
 
     def forward(
         self,
@@ -126,6 +138,7 @@ class Denoiser(nn.Module):
         goal: torch.Tensor | None = None,
         text_drop: torch.Tensor | None = None,
         alpha_bar: torch.Tensor | None = None,
+        obj: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Predict normalised x0 (B, N, 139).
 
@@ -133,7 +146,8 @@ class Denoiser(nn.Module):
         integer steps; seed (B, k, 139) clean normalised seed; text (B, N, 64); scene
         (B, N, 145) (required when ``scene_embedding``); goal (B, 5) (required when not
         ``canonicalization``); text_drop (B,) bool; alpha_bar (B,) the schedule's alphabar_t
-        of x_t (required when ``skip_connection``).
+        of x_t (required when ``skip_connection``); obj (B, object_dim) the object features
+        (required by the interaction model).
         """
         c = self.config
         b, n, _ = x_t.shape
@@ -156,6 +170,10 @@ class Denoiser(nn.Module):
             if goal is None:
                 raise ValueError("a model without canonicalisation needs the goal vector")
             special.append(self.goal_in(goal) + self.extra_pos[1])
+        if self.object_in is not None:
+            if obj is None:
+                raise ValueError("the interaction model needs the object features")
+            special.append(self.object_in(obj.reshape(b, -1)) + self.extra_pos[1])
         tokens = torch.cat([torch.stack(special, 1), h], 1)
         y = self.encoder(tokens)[:, self.num_special:]
         x0 = self.out(self.out_norm(y))

@@ -1,7 +1,7 @@
 """How the denoiser runs at inference: torch eager, ``torch.compile`` or onnxruntime.
 
 ``make_runtime(model, kind)`` returns a callable with ``Denoiser.forward``'s inference
-signature (x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None ->
+signature (x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None, obj=None ->
 (B, 40, 139)) and the attributes ``kind`` (what it really runs: a failed "onnx" reports
 "eager") and ``model``:
 
@@ -88,9 +88,9 @@ class EagerRuntime:
     def __init__(self, model: Denoiser):
         self.model = model
 
-    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None) -> torch.Tensor:
+    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None, obj=None) -> torch.Tensor:
         with torch.inference_mode():
-            out = self.model(x_t, t, seed, text, scene, goal, text_drop, alpha_bar)
+            out = self.model(x_t, t, seed, text, scene, goal, text_drop, alpha_bar, obj)
         return out.clone()  # an ordinary tensor: inference tensors cannot enter autograd later
 
     def __repr__(self) -> str:
@@ -106,9 +106,9 @@ class CompiledRuntime(EagerRuntime):
         super().__init__(model)
         self._compiled = torch.compile(model)
 
-    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None) -> torch.Tensor:
+    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None, obj=None) -> torch.Tensor:
         with torch.inference_mode():
-            out = self._compiled(x_t, t, seed, text, scene, goal, text_drop, alpha_bar)
+            out = self._compiled(x_t, t, seed, text, scene, goal, text_drop, alpha_bar, obj)
         return out.clone()
 
 
@@ -139,19 +139,19 @@ class OnnxRuntime(EagerRuntime):
             self._threads = threads
         return self._session
 
-    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None) -> torch.Tensor:
+    def __call__(self, x_t, t, seed, text, scene=None, goal=None, text_drop=None, alpha_bar=None, obj=None) -> torch.Tensor:
         c = self.model.config
-        given = {"scene": scene, "goal": goal, "alpha_bar": alpha_bar}
+        given = {"scene": scene, "goal": goal, "alpha_bar": alpha_bar, "obj": obj}
         if (any(given[n] is None for n in self.names if n in given) or x_t.ndim != 3
                 or tuple(x_t.shape[1:]) != (c.n_frames, c.feature_dim) or seed.ndim != 3 or seed.shape[1] != c.n_seed):
             # the model's own error for a missing input or a wrong shape
-            return super().__call__(x_t, t, seed, text, scene, goal, text_drop, alpha_bar)
+            return super().__call__(x_t, t, seed, text, scene, goal, text_drop, alpha_bar, obj)
         b = x_t.shape[0]
         per_window = lambda v, dtype: torch.as_tensor(v).reshape(-1).expand(b).to(dtype)  # noqa: E731
         values = {
             "x_t": x_t, "t": per_window(t, torch.int64), "seed": seed, "text": text, "scene": scene, "goal": goal,
             "text_drop": torch.zeros(b, dtype=torch.bool) if text_drop is None else per_window(text_drop, torch.bool),
-            "alpha_bar": None if alpha_bar is None else per_window(alpha_bar, torch.float32),
+            "alpha_bar": None if alpha_bar is None else per_window(alpha_bar, torch.float32), "obj": obj,
         }
         feeds = {}
         for n in self.names:
@@ -168,6 +168,7 @@ def input_names(model: Denoiser) -> tuple[str, ...]:
     return tuple(n for n, used in (
         ("x_t", True), ("t", True), ("seed", True), ("text", True), ("scene", c.scene_embedding),
         ("goal", not c.canonicalization), ("text_drop", True), ("alpha_bar", c.skip_connection),
+        ("obj", c.object_dim > 0),
     ) if used)
 
 
@@ -181,7 +182,7 @@ class _Signature(nn.Module):
     def forward(self, *inputs):
         kw = dict(zip(self.names, inputs))
         return self.model(kw["x_t"], kw["t"], kw["seed"], kw["text"], kw.get("scene"), kw.get("goal"),
-                          kw["text_drop"], kw.get("alpha_bar"))
+                          kw["text_drop"], kw.get("alpha_bar"), kw.get("obj"))
 
 
 def check_inputs(model: Denoiser, batch: int, seed: int = 0) -> dict:
@@ -200,6 +201,8 @@ def check_inputs(model: Denoiser, batch: int, seed: int = 0) -> dict:
         kw["goal"] = torch.randn(batch, 5, generator=g)
     if c.skip_connection:
         kw["alpha_bar"] = torch.rand(batch, generator=g) * 0.98 + 0.01
+    if c.object_dim > 0:
+        kw["obj"] = torch.rand(batch, c.object_dim, generator=g)
     return kw
 
 

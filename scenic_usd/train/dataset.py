@@ -45,7 +45,7 @@ class MotionWindows:
         classes: dict[str, int] = {c: i for i, c in enumerate(self.meta.get("classes", []))}
         sources: dict[str, int] = {}
         parts: dict[str, list] = {k: [] for k in ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch",
-                                                  "patch_cell", "source_ids")}
+                                                  "patch_cell", "source_ids", "boxes")}
         total = 0
         for path in shards:
             if max_windows is not None and total >= max_windows:
@@ -82,7 +82,12 @@ class MotionWindows:
                 parts["patch_cell"].append(np.full(take, float(z["patch_cell"]), np.float32))
                 sid = z["source_ids"][sl] if "source_ids" in z.files else np.zeros(take, np.int64)
                 parts["source_ids"].append(smap[sid].astype(np.int32))
+                # fitted boxes (seats, obstacles, steps): shards written before data v2 have none
+                parts["boxes"].append(z["boxes"][sl].astype(np.float32) if "boxes" in z.files
+                                      else np.zeros((take, 0, 8), np.float32))
                 total += take
+        width = max(b.shape[1] for b in parts["boxes"])  # pad a mix of old and new shards to one width
+        parts["boxes"] = [np.pad(b, ((0, 0), (0, width - b.shape[1]), (0, 0))) for b in parts["boxes"]]
         for k, v in parts.items():
             setattr(self, k, np.concatenate(v))
         self.texts = list(texts)
@@ -98,6 +103,17 @@ class MotionWindows:
     def window(self) -> int:
         return self.root_pos.shape[1]
 
+    ARRAYS = ("root_pos", "rot6d", "contacts", "text_ids", "label_ids", "patch", "patch_cell", "source_ids", "boxes")
+
+    def subset(self, idx) -> "MotionWindows":
+        """These windows only (a copy of their arrays; the text, class and source tables are shared)."""
+        out = object.__new__(type(self))
+        out.__dict__.update(self.__dict__)
+        idx = np.asarray(idx, dtype=np.int64)
+        for k in self.ARRAYS:
+            setattr(out, k, getattr(self, k)[idx])
+        return out
+
     def batch(self, idx, device="cpu") -> dict[str, torch.Tensor]:
         idx = np.asarray(idx, dtype=np.int64)
         t = lambda a, dt=None: torch.from_numpy(np.ascontiguousarray(a[idx])).to(device, dt)  # noqa: E731
@@ -110,3 +126,68 @@ class MotionWindows:
             "patch": t(self.patch, torch.float32),
             "patch_cell": t(self.patch_cell),
         }
+
+
+class InteractionWindows(MotionWindows):
+    """The windows of a split that use an interaction object (a seat or a surface to lie on),
+    each with its object frame and object shape (``scenic_usd.model.objects``): the training
+    data of the interaction model.
+
+    The frame comes from the window's fitted boxes (``data.objects.interaction_frame``) with its
+    origin on the patch's ground; the shape from the boxes' triangles in that frame, computed
+    once per distinct object (windows of one sitting share it). ``batch`` adds ``object_frame``
+    (B, 4: x, y, ground z, yaw) and ``object_bps`` / ``object_voxels`` / ``object_occupied``.
+    """
+
+    @classmethod
+    def of(cls, data: MotionWindows, max_windows: int | None = None) -> "InteractionWindows":
+        from scenic_usd.data.objects import INTERACTION_KINDS, box_triangles, interaction_frame, transform_boxes, \
+            unpack_boxes
+        from scenic_usd.model.objects import object_shape
+        from scenic_usd.model.scene import HeightPatch
+
+        keep, frames, shape_ids, shapes, index = [], [], [], [], {}
+        for w in range(len(data)):
+            boxes = [b for b in unpack_boxes(data.boxes[w]) if b.kind in INTERACTION_KINDS]
+            f = interaction_frame(boxes, data.root_pos[w, :, :2]) if boxes else None
+            if f is None:
+                continue
+            patch = HeightPatch(torch.from_numpy(data.patch[w:w + 1].astype(np.float32)),
+                                torch.from_numpy(data.patch_cell[w:w + 1]))
+            ground = float(patch.sample(torch.tensor([[[f[0], f[1]]]], dtype=torch.float32))[0, 0])
+            local = transform_boxes(boxes, f[:2], f[2], ground)
+            key = np.round(np.stack([b.row() for b in local]), 3).tobytes()
+            if key not in index:
+                index[key] = len(shapes)
+                shapes.append(object_shape(box_triangles(local)))
+            keep.append(w)
+            frames.append((f[0], f[1], ground, f[2]))
+            shape_ids.append(index[key])
+            if max_windows is not None and len(keep) >= max_windows:
+                break
+        if not keep:
+            raise InputError(data.root / data.split, "no windows with an interaction object (seat or lie boxes)")
+        out = data.subset(keep)
+        out.__class__ = cls
+        out.object_frame = np.asarray(frames, np.float32)
+        out.shape_ids = np.asarray(shape_ids, np.int64)
+        out.object_bps = np.stack([s.bps for s in shapes])
+        out.object_voxels = np.stack([s.voxel_centres for s in shapes])
+        out.object_occupied = np.stack([s.occupied for s in shapes]).astype(np.float32)
+        return out
+
+    def subset(self, idx) -> "InteractionWindows":
+        out = super().subset(idx)
+        idx = np.asarray(idx, dtype=np.int64)
+        out.object_frame, out.shape_ids = self.object_frame[idx], self.shape_ids[idx]
+        return out
+
+    def batch(self, idx, device="cpu") -> dict[str, torch.Tensor]:
+        out = super().batch(idx, device)
+        idx = np.asarray(idx, dtype=np.int64)
+        sid = self.shape_ids[idx]
+        out["object_frame"] = torch.from_numpy(self.object_frame[idx]).to(device)
+        out["object_bps"] = torch.from_numpy(self.object_bps[sid]).to(device)
+        out["object_voxels"] = torch.from_numpy(self.object_voxels[sid]).to(device)
+        out["object_occupied"] = torch.from_numpy(self.object_occupied[sid]).to(device)
+        return out

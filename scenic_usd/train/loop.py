@@ -68,10 +68,11 @@ from scenic_usd.model.features import (
     unpack_features,
     window_frame,
 )
+from scenic_usd.model.objects import basis_points, object_features
 from scenic_usd.model.scene import HeightPatch, perturb_path, scene_features
 from scenic_usd.model.text import TextEmbeddingCache, TextPCA, blend_text_sequence
 from scenic_usd.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
-from scenic_usd.train.dataset import MotionWindows
+from scenic_usd.train.dataset import InteractionWindows, MotionWindows
 
 
 @dataclass
@@ -126,6 +127,15 @@ def canonical_batch(batch: dict, mcfg: DenoiserConfig) -> dict:
     pos, rot, con = batch["root_pos"], batch["rot6d"], batch["contacts"]
     patch = HeightPatch(batch["patch"], batch["patch_cell"])
     n = pos.shape[1]
+    if mcfg.is_interaction:  # the object's frame (InteractionWindows), as the rollout's interaction segments
+        of = batch["object_frame"]
+        frame = Frame(of[:, :3], of[:, 3])
+        pos_c, rot_c = to_canonical(pos, rot, frame)
+        k = mcfg.n_seed
+        joints, _ = forward_kinematics(pos_c[:, k - 1], rotation_6d_to_matrix(rot_c[:, k - 1]))
+        shape = {"bps": batch["object_bps"], "voxels": batch["object_voxels"], "occupied": batch["object_occupied"]}
+        return {"x0": pack_features(rot_c, pos_c, con), "frame": frame, "goal": None, "patch": patch,
+                "obj": object_features(shape, joints)}
     ground = patch.sample(pos[:, [0, n - 1], :2])  # (B, 2)
     goal = window_frame(pos, rot, ground[:, 1], n - 1)
     frame = goal if mcfg.canonicalization else window_frame(pos, rot, ground[:, 0], 0)
@@ -135,6 +145,7 @@ def canonical_batch(batch: dict, mcfg: DenoiserConfig) -> dict:
         "frame": frame,
         "goal": None if mcfg.canonicalization else goal_vector(goal, frame),
         "patch": patch,
+        "obj": None,
     }
 
 
@@ -206,7 +217,8 @@ def window_loss(model, batch: dict, mcfg: DenoiserConfig, tcfg: TrainConfig, nor
             scene = scene_features(pos_c, heading, cb["frame"], cb["patch"])
         rot_gt, pos_gt, _ = unpack_features(x0_raw)
         joints_gt, _ = forward_kinematics(pos_gt[:, k:], rotation_6d_to_matrix(rot_gt[:, k:]))
-    pred = model(x_t, t, x0[:, :k], text, scene, cb["goal"], text_drop=drop, alpha_bar=schedule.alphas_cumprod[t])
+    pred = model(x_t, t, x0[:, :k], text, scene, cb["goal"], text_drop=drop, alpha_bar=schedule.alphas_cumprod[t],
+                 obj=cb["obj"])
     l_x0 = (pred[:, k:] - x0[:, k:]).pow(2).mean()
     rot_p, pos_p, _ = unpack_features(normalizer.denormalize(pred[:, k:]))
     joints_p, _ = forward_kinematics(pos_p, rotation_6d_to_matrix(rot_p))
@@ -481,9 +493,14 @@ def _set_up_process(tcfg: TrainConfig, rank: int, world: int, local_rank: int) -
 def _load_splits(data_dir, tcfg: TrainConfig, mcfg: DenoiserConfig) -> tuple[MotionWindows, MotionWindows | None]:
     """The train split and the test split (None when the data set has none), checked against
     the model's window length."""
-    train_data = MotionWindows(data_dir, "train", tcfg.max_windows or None)
     test_dir = Path(data_dir) / "test"
-    test_data = MotionWindows(data_dir, "test", tcfg.eval_windows or None) if any(test_dir.glob("shard_*.npz")) else None
+    has_test = any(test_dir.glob("shard_*.npz"))
+    if mcfg.is_interaction:  # the windows that use an object, from the whole split
+        train_data = InteractionWindows.of(MotionWindows(data_dir, "train"), tcfg.max_windows or None)
+        test_data = InteractionWindows.of(MotionWindows(data_dir, "test"), tcfg.eval_windows or None) if has_test else None
+    else:
+        train_data = MotionWindows(data_dir, "train", tcfg.max_windows or None)
+        test_data = MotionWindows(data_dir, "test", tcfg.eval_windows or None) if has_test else None
     if len(train_data) == 0:
         raise InputError(data_dir, "the train split has no windows")
     if train_data.window != mcfg.n_frames:
@@ -528,7 +545,9 @@ def _model_bundle(ckpt_path, train_data, test_data, cache, tcfg: TrainConfig, mc
             fps=int(train_data.meta.get("fps", 30)), reach_m=reach, schedule=schedule.to_dict(),
         )
     bundle.cfg_scale = float(tcfg.cfg_scale)
-    bundle.stand_seed = data_standing_seed(train_data, mcfg.n_seed)  # recomputed: the rule may be newer than the run
+    # recomputed: the rule may be newer than the run; the interaction model starts from the navigation's frames
+    bundle.stand_seed = None if mcfg.is_interaction else data_standing_seed(train_data, mcfg.n_seed)
+    bundle.object_basis = basis_points() if mcfg.is_interaction else None
     normalizer = normalizer.to(device)
     return bundle, normalizer, text_train.to(device), (text_test.to(device) if text_test is not None else None)
 
