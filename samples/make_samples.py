@@ -1,7 +1,7 @@
 """Rebuild the shipped sample stages from their specs with the scenic-usd CLI.
 
     python samples/make_samples.py              # every sample
-    python samples/make_samples.py room         # only the named ones (stairs, flat, rough, room)
+    python samples/make_samples.py room         # only the named ones (stairs, flat, rough, room, sit_room)
     python samples/make_samples.py --no-room    # all but the room
 
 Each sample is made by the same commands a user would type, so the samples double as an
@@ -70,7 +70,31 @@ def make_room() -> None:
         "--action", "sit", "--target", object_path(SOFA), "--snap")
 
 
-SAMPLES = {"stairs": make_stairs, "flat": make_flat, "rough": make_rough, "room": make_room}
+def make_sit_room(out: Path = HERE / "sit_room.usda") -> None:
+    """The sit / lie room: walk in, sit on the chair, stand up and walk, lie on the sofa. The
+    sit and lie goals stand on the seat (its centre at seat height, no --snap) and name the
+    chair's and the sofa's prims, as the converter labels them, as their targets."""
+    from sit_room import GOALS, NAME, START, object_path, write_sit_room_replica
+
+    out = Path(out).resolve()
+    with tempfile.TemporaryDirectory() as tmp:
+        write_sit_room_replica(Path(tmp) / NAME)
+        cwd = os.getcwd()
+        os.chdir(tmp)  # so the stage records the source as "sit_room", not a temporary path
+        try:
+            run("convert", NAME, "-o", out, "--force", "--start", ",".join(f"{v:g}" for v in START))
+        finally:
+            os.chdir(cwd)
+    for x, y, z, heading, text, action, target in GOALS:
+        at = ["--at", f"{x:g},{y:g},{z:g}", "--heading", f"{heading:g}", "--text", text]
+        if action:
+            run("goals", "add", out, *at, "--action", action, "--target", object_path(target))
+        else:
+            run("goals", "add", out, *at, "--snap")
+
+
+SAMPLES = {"stairs": make_stairs, "flat": make_flat, "rough": make_rough, "room": make_room,
+           "sit_room": make_sit_room}
 
 
 if __name__ == "__main__":

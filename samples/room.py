@@ -85,16 +85,21 @@ def _ply_bytes(points, colors, faces, object_ids=None) -> bytes:
     return ("\n".join(header) + "\n").encode() + v.tobytes() + f.tobytes()
 
 
-def write_room_replica(folder: Path) -> Path:
+def write_room_replica(folder: Path, objects=None, classes=None, palette=None) -> Path:
+    """Write ``objects`` (``(id, class, centre, size)`` boxes; default this room's ``OBJECTS``,
+    with ``CLASSES`` and ``PALETTE``) as a Replica scene folder. ``sit_room.py`` passes its own."""
     folder = Path(folder)
+    objects = OBJECTS if objects is None else objects
+    classes = CLASSES if classes is None else classes
+    palette = PALETTE if palette is None else palette
     (folder / "habitat").mkdir(parents=True, exist_ok=True)
     points, colors, faces, ids = [], [], [], []
     offset = 0
-    for oid, cls, centre, size in OBJECTS:
+    for oid, cls, centre, size in objects:
         box = trimesh.creation.box(extents=size)
         box.apply_translation(centre)
         points.append(box.vertices)
-        colors.append(np.tile(PALETTE[cls], (len(box.vertices), 1)))
+        colors.append(np.tile(palette[cls], (len(box.vertices), 1)))
         faces.append(box.faces + offset)
         ids.append(np.full(len(box.faces), oid))
         offset += len(box.vertices)
@@ -102,17 +107,17 @@ def write_room_replica(folder: Path) -> Path:
     faces, ids = np.concatenate(faces), np.concatenate(ids)
     (folder / "mesh.ply").write_bytes(_ply_bytes(points, colors, faces))
     (folder / "habitat" / "mesh_semantic.ply").write_bytes(_ply_bytes(points, colors, faces, ids))
-    objects = []
-    object_ids = sorted(set(o[0] for o in OBJECTS))
+    entries = []
+    object_ids = sorted(set(o[0] for o in objects))
     for oid in object_ids:
-        parts = [o for o in OBJECTS if o[0] == oid]
+        parts = [o for o in objects if o[0] == oid]
         lo = np.min([np.subtract(c, np.divide(z, 2)) for _, _, c, z in parts], axis=0)
         hi = np.max([np.add(c, np.divide(z, 2)) for _, _, c, z in parts], axis=0)
-        objects.append({"id": oid, "class_id": CLASSES[parts[0][1]], "class_name": parts[0][1],
+        entries.append({"id": oid, "class_id": classes[parts[0][1]], "class_name": parts[0][1],
                         "oriented_bbox": {"abb": {"center": ((lo + hi) / 2).tolist(), "sizes": (hi - lo).tolist()},
                                           "orientation": {"rotation": [0, 0, 0, 1], "translation": [0, 0, 0]}}})
-    info = {"classes": [{"id": i, "name": n} for n, i in CLASSES.items()], "objects": objects,
-            "id_to_label": [0] + [CLASSES[next(o[1] for o in OBJECTS if o[0] == oid)] for oid in object_ids],
+    info = {"classes": [{"id": i, "name": n} for n, i in classes.items()], "objects": entries,
+            "id_to_label": [0] + [classes[next(o[1] for o in objects if o[0] == oid)] for oid in object_ids],
             "gravity_dir": [0.0, 0.0, -1.0]}
     (folder / "habitat" / "info_semantic.json").write_text(json.dumps(info, indent=1))
     return folder

@@ -42,6 +42,7 @@ if TYPE_CHECKING:  # torch loads only when a model does
     from scenic_usd.scene.surface import SurfaceField
 
 DEFAULT_MODEL = Path(scenic_usd.__file__).resolve().parent / "assets" / "scenic_default"
+DEFAULT_INTERACTION_MODEL = DEFAULT_MODEL.parent / "scenic_interaction"  # sit / lie (model.interaction)
 MAX_GOAL_HOVER_M = 0.5  # a goal may float this far above the surface below it (an action's target)
 ROUTE_LIFT_M = 0.02  # the planned path's guide curve floats this far above the surface, so it shows
 
@@ -60,6 +61,7 @@ class GenerateOptions:
     plan: bool = True  # walk around obstacles along a planned path (scene.planner); False: straight lines
     keep: bool = False  # keep the samples already composed: the new ones become further variants
     runtime: str | None = None  # how the denoiser runs: auto, eager, compile, onnx (model.runtime); None: $SCENIC_RUNTIME or auto
+    interaction_model: str | os.PathLike | None = None  # the sit / lie model folder; None: the shipped one
 
     def check(self) -> None:
         """Refuse option combinations no run can use, before any work starts."""
@@ -125,9 +127,11 @@ class LoadedModel:
 
 
 def load_generator(model: str | os.PathLike | None = None, text_encoder: Callable | None = None,
-                   runtime: str | None = None) -> LoadedModel:
+                   runtime: str | None = None, interaction: bool = True,
+                   interaction_model: str | os.PathLike | None = None) -> LoadedModel:
     """The model folder ``model`` (default: the shipped model) as a :class:`LoadedModel`, its
-    denoiser run by ``runtime`` (``model.runtime.make_runtime``)."""
+    denoiser run by ``runtime`` (``model.runtime.make_runtime``); with ``interaction`` also the
+    sit / lie model (``interaction_model``, default the shipped one), where there is one."""
     from scenic_usd.model.bundle import load_model
     from scenic_usd.model.pipeline import ScenicPipeline
     from scenic_usd.model.text import TextEmbeddingCache
@@ -137,7 +141,17 @@ def load_generator(model: str | os.PathLike | None = None, text_encoder: Callabl
         raise InputError(folder, "no model here (expected model.safetensors and config.json)")
     net, bundle = load_model(folder)
     text = bundle.conditioner(TextEmbeddingCache(encoder=text_encoder)) if text_encoder else None
-    return LoadedModel(ScenicPipeline(net, bundle, text, runtime=runtime), model_id=folder.name,
+    inter = None
+    ifolder = Path(interaction_model) if interaction_model else DEFAULT_INTERACTION_MODEL
+    if interaction and (interaction_model or (ifolder / "model.safetensors").exists()):
+        from scenic_usd.model.interaction import InteractionModel
+
+        if not (ifolder / "model.safetensors").exists():
+            raise InputError(ifolder, "no model here (expected model.safetensors and config.json)")
+        inter = InteractionModel.from_pretrained(ifolder, runtime=runtime)
+        if text_encoder:
+            inter.text = inter.bundle.conditioner(TextEmbeddingCache(encoder=text_encoder))
+    return LoadedModel(ScenicPipeline(net, bundle, text, runtime=runtime, interaction=inter), model_id=folder.name,
                        model_hash=model_hash(folder))
 
 
@@ -145,8 +159,52 @@ def model_hash(folder: Path) -> str:
     return file_sha256(folder / "model.safetensors")
 
 
+@dataclass
+class SceneInputs:
+    """What generation reads from a stage (:func:`read_scene`): the goals, the character start,
+    the walkable surface and, for each sit / lie goal, its target object
+    (``model.interaction.InteractionTarget``, by goal index)."""
+
+    goals: list[Goal]
+    start: CharacterStart
+    surface: "SurfaceField"
+    interactions: dict = field(default_factory=dict)
+
+    def navigation_goals(self) -> list[Goal]:
+        """The goals as the navigation model and the planner see them: a sit / lie goal is its
+        approach point in front of the object."""
+        return [self.interactions[i].approach_goal(g) if i in self.interactions else g for i, g in enumerate(self.goals)]
+
+
+def interaction_targets(stage: Usd.Stage, goals: list[Goal]) -> dict:
+    """{goal index: InteractionTarget} for the goals whose action is sit or lie; a goal without a
+    target, or whose target has no seat (or lying surface) of a usable height and size, is
+    refused by name before anything is generated."""
+    actions = {i: g for i, g in enumerate(goals) if g.action.strip().lower() in ("sit", "lie")}
+    if not actions:
+        return {}
+    from scenic_usd.model.interaction import InteractionTarget
+    from scenic_usd.stage.objects import target_triangles
+    from scenic_usd.stage.scene import read_labels
+
+    out = {}
+    for i, g in actions.items():
+        action = g.action.strip().lower()
+        if not g.target:
+            raise InputError(g.name, f"a {action} goal needs a target object (goals add ... --target PRIM)")
+        tri = target_triangles(stage, g.target, g.name)
+        labels = read_labels(stage.GetPrimAtPath(g.target))
+        label = next(iter(labels.get("class", []) or labels.get("mpcat40", []) or [""]))
+        # the goal's heading breaks a tie between equally open sides (a stool, a bed open on both long sides)
+        h = math.radians(g.heading_deg)
+        hint = (g.position[0] + 10.0 * math.cos(h), g.position[1] + 10.0 * math.sin(h))
+        out[i] = InteractionTarget.from_triangles(tri, action, g.name, label=str(label).replace("_", " "), from_xy=hint)
+    return out
+
+
 def check_scene(goals: list[Goal], start: CharacterStart, surface) -> None:
-    """Refuse goals and starts the character cannot use, naming the prim."""
+    """Refuse goals and starts the character cannot use, naming the prim (a sit / lie goal is
+    checked as its approach point: ``SceneInputs.navigation_goals``)."""
     if not goals:
         raise InputError("/World/Goals", "the stage has no goals (add some with 'scenic-usd goals add')")
     for g in goals:
@@ -181,16 +239,18 @@ def plan_route(goals: list[Goal], start: CharacterStart, surface):
     return grid, np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]])
 
 
-def read_scene(stage: Usd.Stage) -> tuple[list[Goal], CharacterStart, "SurfaceField"]:
-    """What generation reads from a stage: its goals, the character start and the walkable
-    surface, checked with :func:`check_scene` (``eval`` reads stages the same way)."""
+def read_scene(stage: Usd.Stage) -> SceneInputs:
+    """What generation reads from a stage: its goals, the character start, the walkable
+    surface and the sit / lie goals' objects, checked with :func:`check_scene` (``eval`` reads
+    stages the same way)."""
     goals = stage_goals.read_goals(stage)
     start = read_character(stage)
     if start is None:
         raise InputError(str(CHARACTER), "the stage has no character (ScenicCharacterAPI)")
     surface = surface_for_stage(stage)
-    check_scene(goals, start, surface)
-    return goals, start, surface
+    scene = SceneInputs(goals, start, surface, interaction_targets(stage, goals))
+    check_scene(scene.navigation_goals(), start, surface)
+    return scene
 
 
 def generate(
@@ -220,10 +280,12 @@ def generate(
     stage_path = Path(stage.GetRootLayer().realPath) if stage.GetRootLayer().realPath else None
     if write and stage_path is None:
         raise InputError("stage", "an in-memory stage cannot be written; pass write=False or save it first")
-    goals, start, surface = read_scene(stage)
-
-    planner, route = plan_route(goals, start, surface) if options.plan else (None, None)  # refuses unreachable goals
-    loaded = loaded or load_generator(options.model, text_encoder, options.runtime)
+    scene = read_scene(stage)
+    goals, start, surface = scene.goals, scene.start, scene.surface
+    # refuses unreachable goals; a sit / lie goal is reached at its approach point
+    planner, route = plan_route(scene.navigation_goals(), start, surface) if options.plan else (None, None)
+    loaded = loaded or load_generator(options.model, text_encoder, options.runtime,
+                                      interaction=bool(scene.interactions), interaction_model=options.interaction_model)
     pipe = loaded.pipeline
     steps = pipe.denoising_steps(options.sampler, options.steps)  # refuses steps this model's sampler cannot take
     base_seed = start.seed if options.seed is None else options.seed
@@ -244,7 +306,8 @@ def generate(
     seeds = [base_seed + k for k in range(options.samples)]
     # all samples in one batch (each with its own noise stream: sample k is what it would be alone)
     runs = pipe.rollouts(goals, surface=surface, start=start.position, start_heading_deg=start.heading_deg,
-                         config=rollout, planner=planner, seeds=seeds, progress=progress)
+                         config=rollout, planner=planner, seeds=seeds, progress=progress,
+                         interactions=scene.interactions)
     samples = [Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts), res.goal_index,
                       list(res.reached)) for seed, res in zip(seeds, runs)]
     result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps,

@@ -71,7 +71,8 @@ def test_on_the_stairs_sample_the_route_goes_up_the_stairs():
     from scenic_usd.generate import plan_route, read_scene
     from scenic_usd.scene.planner import plan_path
 
-    goals, start, surface = read_scene(open_stage(SAMPLES / "stairs.usda"))
+    scene = read_scene(open_stage(SAMPLES / "stairs.usda"))
+    goals, start, surface = scene.goals, scene.start, scene.surface
     grid, route = plan_route(goals, start, surface)  # every goal reachable
     path = plan_path(grid, start.position, goals[0].position)
     z = path.points[:, 2]
@@ -115,6 +116,6 @@ def test_a_goal_may_allow_climbing_onto_the_box(cli, tmp_path):
     assert res.exit_code == 0, res.output
     (goal,) = read_goals(open_stage(path))
     assert goal.max_step_m == pytest.approx(1.1)
-    goals, start, surface = read_scene(open_stage(path))
-    _, route = plan_route(goals, start, surface)  # allowed now; the default 0.25 m refuses it (test above)
+    scene = read_scene(open_stage(path))
+    _, route = plan_route(scene.goals, scene.start, scene.surface)  # allowed now; the default 0.25 m refuses it (test above)
     assert route[-1, 2] == pytest.approx(1.0, abs=0.05)

@@ -106,7 +106,8 @@ def test_the_straight_lines_cross_the_tables():
 def test_the_planned_path_keeps_the_body_radius_from_every_obstacle(room):
     from scenic_usd.generate import plan_route, read_scene
 
-    goals, start, surface = read_scene(open_stage(room))
+    scene = read_scene(open_stage(room))
+    goals, start, surface = scene.goals, scene.start, scene.surface
     _, route = plan_route(goals, start, surface)
     pts = _dense(route[:, :2])
     clearance = min(_footprint_distance(pts, lo, hi).min() for lo, hi in OBSTACLES)

@@ -72,3 +72,92 @@ def test_every_sample_mesh_has_normals(path):
     for m in meshes:
         normals = m.GetNormalsAttr().Get()
         assert normals is not None and len(normals) == len(m.GetPointsAttr().Get()), m.GetPath()
+
+
+# ----------------------------------------------------------------------------- the sit / lie room
+
+SIT_ROOM = SAMPLES / "sit_room.usda"
+SIT_ROOM_FRONTS = {"chair": (1.0, 0.0), "sofa": (0.0, -1.0), "bed": (0.0, 1.0)}  # open side, outwards
+
+
+def _labelled_objects(stage) -> dict[str, tuple[str, np.ndarray, np.ndarray]]:
+    """{GeomSubset path: (class label, lo, hi)} of the converted room's objects, the box
+    measured from the faces the subset holds."""
+    from pxr import UsdGeom
+
+    out = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Subset):
+            continue
+        labels = prim.GetAttribute("semantics:labels:class").Get()
+        if not labels:
+            continue
+        mesh = UsdGeom.Mesh(prim.GetParent())
+        points = np.asarray(mesh.GetPointsAttr().Get())
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+        indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        faces = np.asarray(UsdGeom.Subset(prim).GetIndicesAttr().Get())
+        used = np.concatenate([indices[starts[f]:starts[f] + counts[f]] for f in faces])
+        out[str(prim.GetPath())] = (str(labels[0]), points[used].min(axis=0), points[used].max(axis=0))
+    return out
+
+
+def test_sit_room_has_chair_sofa_and_bed_and_its_goals_sit_and_lie_on_them():
+    stage = open_stage(SIT_ROOM)
+    assert [str(f) for f in validate_stage(stage) if f.severity == ERROR] == []
+    objects = _labelled_objects(stage)
+    by_class = {}
+    for path, (label, _, _) in objects.items():
+        by_class.setdefault(label, []).append(path)
+    assert {k: len(v) for k, v in by_class.items()} == {"floor": 1, "wall": 4, "chair": 1, "sofa": 1, "bed": 1,
+                                                        "table": 1}
+    goals = read_goals(stage)
+    assert [g.action for g in goals] == ["", "sit", "", "lie"]
+    assert [g.target for g in goals if not g.action] == ["", ""]
+    for goal, label, top in ((goals[1], "chair", 0.45), (goals[3], "sofa", 0.42)):
+        assert stage.GetPrimAtPath(goal.target), goal.target
+        assert objects[goal.target][0] == label
+        _, lo, hi = objects[goal.target]
+        assert lo[0] < goal.position[0] < hi[0] and lo[1] < goal.position[1] < hi[1]  # over the seat
+        assert goal.position[2] == pytest.approx(top, abs=1e-6)  # at seat height
+        assert goal.heading_deg == {"chair": 0.0, "sofa": -90.0}[label]  # facing out of the open side
+    for goal in (goals[0], goals[2]):
+        assert goal.position[2] == pytest.approx(0.0, abs=1e-3)  # on the floor
+
+
+def test_sit_room_open_sides_have_a_metre_of_free_floor_and_the_backs_stand_higher():
+    from scenic_usd.stage.surface import surface_for_stage
+
+    stage = open_stage(SIT_ROOM)
+    field = surface_for_stage(stage)
+    objects = {label: (lo, hi) for label, lo, hi in _labelled_objects(stage).values()
+               if label in SIT_ROOM_FRONTS}
+    for label, (fx, fy) in SIT_ROOM_FRONTS.items():
+        lo, hi = objects[label]
+        centre, half = (lo + hi)[:2] / 2, (hi - lo)[:2] / 2
+        front = np.array([fx, fy])
+        side = np.array([-fy, fx])
+        reach = abs(front @ half)  # centre to the open edge
+        width = abs(side @ half)
+        ds, ws = np.meshgrid(np.arange(reach + 0.1, reach + 1.0 + 1e-9, 0.05), np.linspace(-width, width, 9))
+        xy = centre + ds.reshape(-1, 1) * front + ws.reshape(-1, 1) * side
+        floor = field.height_below(np.column_stack([xy, np.full(len(xy), 2.0)]))
+        assert np.abs(floor).max() < 0.02, f"the floor in front of the {label} is not free"
+        seat = field.height_below(np.array([[*centre, 2.0]]))[0]
+        back = field.height_below(np.array([[*(centre - (reach - 0.02) * front), 2.0]]))[0]
+        if label != "bed":  # the bed's back is the wall; its headboard stands at its east end
+            assert back > seat + 0.3, f"the {label}'s back rest is not behind its seat"
+    lo, hi = objects["bed"]
+    head = field.height_below(np.array([[hi[0] - 0.03, (lo[1] + hi[1]) / 2, 2.0]]))[0]
+    assert head == pytest.approx(1.0, abs=0.02)
+
+
+def test_sit_room_rebuilds_with_the_same_goals(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(SAMPLES))
+    import make_samples
+
+    out = tmp_path / "sit_room.usda"
+    make_samples.make_sit_room(out)
+    assert read_goals(open_stage(out)) == read_goals(open_stage(SIT_ROOM))
+    assert [str(f) for f in validate_stage(open_stage(out)) if f.severity == ERROR] == []

@@ -182,7 +182,8 @@ def _stage_case(path: str):
     from scenic_usd.generate import read_scene
     from scenic_usd.stage.contract import open_stage
 
-    return stage_case(Path(path).stem, *read_scene(open_stage(path)))
+    scene = read_scene(open_stage(path))
+    return stage_case(Path(path).stem, scene.goals, scene.start, scene.surface)
 
 
 def _result_json(r) -> dict:

@@ -23,6 +23,8 @@ from scenic_usd.generate import GenerateOptions, generate
               help="Classifier-free guidance scale on text (1: off); default: the model's own (its card says which).")
 @click.option("--max-segments", type=int, default=40, show_default=True, help="Stop after this many 1-second segments.")
 @click.option("--model", default=None, help="Model folder (model.safetensors + config.json); default: the shipped model.")
+@click.option("--interaction-model", default=None,
+              help="Sit / lie model folder for goals with --action sit or lie; default: the shipped one.")
 @click.option("--body-model", default=None, help="Your SMPL model file (.npz or .pkl) for a real skinned mesh.")
 @click.option("--plan/--no-plan", default=True, show_default=True,
               help="Walk around furniture and walls along a planned path; --no-plan aims straight at each goal.")
@@ -34,7 +36,7 @@ from scenic_usd.generate import GenerateOptions, generate
                    "continue after the kept ones), so earlier takes stay selectable.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, text_guidance, max_segments, model,
-                 body_model, plan, runtime, keep, as_json):
+                 interaction_model, body_model, plan, runtime, keep, as_json):
     """Generate motion toward the stage's goals and write it back as UsdSkel layers.
 
     \b
@@ -54,7 +56,8 @@ def generate_cmd(stage_path, output, samples, seed, steps, sampler, guidance, te
 
     options = GenerateOptions(samples=samples, seed=seed, sampler=sampler, steps=steps, guidance=guidance,
                               text_guidance=text_guidance, max_segments=max_segments, model=model,
-                              body_model=body_model, plan=plan, keep=keep, runtime=runtime)
+                              body_model=body_model, plan=plan, keep=keep, runtime=runtime,
+                              interaction_model=interaction_model)
     options.check()
     # The bar counts denoising steps of the batch (all samples run together; the model's sampler
     # says how many per segment: the first event sets the total); the total assumes the batch runs

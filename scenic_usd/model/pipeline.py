@@ -161,6 +161,8 @@ class RolloutState:
     reached: list[bool]
     active: int = 0  # index of the goal being walked to
     segments: int = 0
+    phase: int = -1  # a sit / lie goal's script phase (model.interaction), -1: walking (the navigation model)
+    phase_segments: int = 0  # segments spent in that phase
     text_ids: dict[str, int] = field(default_factory=dict)
 
     def text_id(self, text: str) -> int:
@@ -300,8 +302,10 @@ class ScenicPipeline:
     """model + bundle + sampler wiring; call it with goals to get a :class:`GenerationResult`."""
 
     def __init__(self, model: Denoiser, bundle: ModelBundle, text: TextConditioner | None = None,
-                 device: str | torch.device = "cpu", runtime: str | None = None):
+                 device: str | torch.device = "cpu", runtime: str | None = None, interaction=None):
         from scenic_usd.model.runtime import make_runtime
+
+        self.interaction = interaction  # model.interaction.InteractionModel for sit / lie goals, or None
 
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -612,6 +616,7 @@ class ScenicPipeline:
         progress: Callable[[ProgressEvent], None] | None = None,
         planner=None,
         seeds: Sequence[int] = (0,),
+        interactions: dict | None = None,
         **overrides,
     ) -> list[GenerationResult]:
         """Generate motion visiting ``goals`` in order (the steps of the module docstring), one
@@ -627,14 +632,20 @@ class ScenicPipeline:
         (and ``contacts`` (F, 4)), F >= 10, replacing the standing start. planner: a
         ``scene.planner.NavGrid``: each segment's sub-goal is then one reach along a path planned
         from where the character is (None: along the straight line to the goal). ``overrides``
-        set ``RolloutConfig`` fields (``config.seed`` is not used: ``seeds`` are)."""
+        set ``RolloutConfig`` fields (``config.seed`` is not used: ``seeds`` are). ``interactions``:
+        {goal index: ``model.interaction.InteractionTarget``} for sit / lie goals (the
+        navigation model walks to each one's approach point, then ``self.interaction`` plays
+        its script)."""
         cfg = replace(config or RolloutConfig(), **overrides)
-        goals = list(goals)
+        goals, interactions = list(goals), dict(interactions or {})
         if not goals:
             raise InputError("goals", "at least one goal is needed")
         if not seeds:
             raise InputError("seeds", "at least one seed is needed")
+        if interactions and self.interaction is None:
+            raise InputError(goals[min(interactions)].name, "a sit / lie goal needs the interaction model")
         sampler = self.make_sampler(cfg.sampler, cfg.steps, cfg.eta)
+        isampler = self.interaction.make_sampler(cfg.sampler, cfg.steps, cfg.eta) if interactions else None
         nsteps = len(sampler.timesteps)
         gens = [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
         states = [self.start_state(goals, surface, start, start_heading_deg, seed_motion, cfg) for _ in seeds]
@@ -642,31 +653,81 @@ class ScenicPipeline:
         for seg_i in range(cfg.max_segments):
             if not running:
                 break
-            segs = []
+            walk, act = [], []  # (sample, segment) for the navigation and the interaction model
             for b in running:
                 state = states[b]
                 state.segments = seg_i + 1
-                goal = goals[state.active]
+                target = interactions.get(state.active)
+                if target is not None and state.phase >= 0:
+                    phase = target.script(state.active == len(goals) - 1)[state.phase]
+                    act.append((b, self.interaction.prepare_segment(state, target, phase, cfg)))
+                    continue
+                goal = goals[state.active] if target is None else target.approach_goal(goals[state.active])
                 state.ground = ground_height(surface, state.pos[-1][-1].numpy(), state.ground)
                 reach = cfg.reach_m if cfg.reach_m is not None else \
                     self.bundle.reach_for(self.text.embed([goal.text])[0])
                 sub = self.plan_subgoal(state, goal, surface, planner, reach)
-                segs.append(self.prepare_segment(state, goal, sub, surface, cfg))
+                walk.append((b, self.prepare_segment(state, goal, sub, surface, cfg)))
             on_step = None
             if progress is not None:
                 lead = states[running[0]]
                 frames, gi, live = lead.frames, lead.active, len(running)
                 on_step = lambda i: progress(ProgressEvent(seg_i, cfg.max_segments, i + 1, nsteps, frames, gi, live))  # noqa: E731
-            x0 = self.denoise(stack_segments(segs), sampler, [gens[b] for b in running], cfg, on_step)
-            still = []
-            for row, (b, seg) in enumerate(zip(running, segs)):
-                state = states[b]
-                last_goal = state.active == len(goals) - 1
-                if self.accept_frames(state, seg, x0[row:row + 1], last_goal, cfg):
+            done = set()
+            if walk:
+                x0 = self.denoise(stack_segments([s for _, s in walk]), sampler, [gens[b] for b, _ in walk], cfg, on_step)
+                for row, (b, seg) in enumerate(walk):
+                    state = states[b]
+                    last_goal = state.active == len(goals) - 1
+                    if not self.accept_frames(state, seg, x0[row:row + 1], last_goal or state.active in interactions,
+                                              cfg):
+                        continue
+                    if state.active in interactions:  # at the approach point: the interaction model takes over
+                        state.phase, state.phase_segments = 0, 0
+                        continue
                     state.reached[state.active] = True
                     if last_goal:
+                        done.add(b)
+                    else:
+                        state.active += 1
+            if act:
+                from scenic_usd.model.interaction import stack_interaction
+
+                x0 = self.interaction.denoise(stack_interaction([s for _, s in act]), isampler, [gens[b] for b, _ in act],
+                                              cfg, self.contact_labels)
+                for row, (b, seg) in enumerate(act):
+                    state = states[b]
+                    if not self.accept_interaction(state, seg, x0[row:row + 1], len(goals), cfg):
                         continue
-                    state.active += 1
-                still.append(b)
-            running = still
+                    if state.active == len(goals) - 1:
+                        done.add(b)
+                    else:
+                        state.active, state.phase = state.active + 1, -1
+            running = [b for b in running if b not in done]
         return [self.finish(state, surface, cfg, nsteps) for state in states]
+
+    def accept_interaction(self, state: RolloutState, seg, x0: torch.Tensor, n_goals: int, cfg: RolloutConfig) -> bool:
+        """Append an interaction segment's 30 frames and move its script on (``model.interaction``):
+        a phase ends when its condition has held for ``SETTLED_FRAMES`` frames or its segments are
+        spent; the goal counts as reached when its first phase (sitting or lying down) got there.
+        True when the script is over. The frames' stored text vectors are the navigation model's,
+        so its text ramp goes on from them when it takes over again."""
+        from scenic_usd.model.interaction import CONDITIONS, settled
+
+        pos, rot, con, joints = self.interaction.new_frames(seg, x0)
+        emb = torch.from_numpy(self.text.embed([seg.text_name])).to(self.device)
+        ids = torch.full((1, len(pos)), state.text_id(seg.text_name), device=self.device)
+        temb, state.blend = blend_text_sequence(emb[None].expand(1, len(pos), -1), ids, cfg.blend_frames, state.blend)
+        state.append(pos, rot, con, temb[0], state.active, seg.text_name)
+        state.phase_segments += 1
+        phase = seg.phase
+        if phase.until is None:
+            over = state.phase_segments >= phase.segments
+        else:
+            ok = settled(CONDITIONS[phase.until](joints.detach().cpu().numpy(), seg.target.seat))
+            if ok and state.phase == 0:
+                state.reached[state.active] = True
+            over = ok or state.phase_segments >= phase.segments
+        if over:
+            state.phase, state.phase_segments = state.phase + 1, 0
+        return state.phase >= len(seg.target.script(state.active == n_goals - 1))
