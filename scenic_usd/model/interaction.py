@@ -100,6 +100,23 @@ class InteractionTarget:
         default = "sofa" if action == "lie" else "chair"
         return cls(action, seat, shape, ObjectSDF.from_triangles(local), label or default)
 
+    @classmethod
+    def from_frame(cls, triangles: np.ndarray, action: str, origin, yaw: float, top: float, half,
+                   label: str = "", basis: np.ndarray | None = None) -> "InteractionTarget":
+        """With the object frame known (a dataset window's fitted boxes: ``data.objects.interaction_frame``)
+        instead of found from the geometry; ``top`` and ``half`` describe its seat (or lying) surface."""
+        from scenic_usd.scene.objects import APPROACH_GAP_M, ObjectSDF, Seat
+
+        origin = tuple(float(v) for v in origin)
+        ahead = float(half[0]) + APPROACH_GAP_M
+        approach = (origin[0] + ahead * math.cos(yaw), origin[1] + ahead * math.sin(yaw))
+        seat = Seat(action, origin, float(yaw), float(top), (float(half[0]), float(half[1])), approach,
+                    float(yaw) + math.pi)
+        local = seat.to_local(np.asarray(triangles, np.float64).reshape(-1, 3)).reshape(-1, 3, 3)
+        shape = object_shape(local, basis if basis is not None else basis_points())
+        default = "sofa" if action == "lie" else "chair"
+        return cls(action, seat, shape, ObjectSDF.from_triangles(local), label or default)
+
     def frame(self, device=None) -> Frame:
         origin, yaw = self.seat.frame()
         return Frame(torch.tensor(np.asarray(origin, np.float32)[None], device=device),
@@ -265,14 +282,17 @@ class InteractionModel:
         pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
         return joints, pts, con, pos, mats
 
-    def denoise(self, seg: InteractionSegment, sampler, generators, cfg, contact_fn=None) -> torch.Tensor:
+    def denoise(self, seg: InteractionSegment, sampler, generators, cfg, contact_fn=None, on_step=None) -> torch.Tensor:
         """x0 (B, N, D): the reverse process, then the floor's and the object's guidance."""
         dev, k = self.device, self.cfg.n_seed
         b = len(seg.seed_x)
 
         def model_fn(x_t, t, i):
             tt = torch.full((b,), t, device=dev, dtype=torch.long)
-            return self.model_fn(x_t, tt, seg.seed_x, seg.text, alpha_bar=self.schedule.alphas_cumprod[tt], obj=seg.obj)
+            x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, alpha_bar=self.schedule.alphas_cumprod[tt], obj=seg.obj)
+            if on_step is not None:
+                on_step(i)
+            return x0
 
         x0 = sample(model_fn, sampler, (b, self.cfg.n_frames, self.cfg.feature_dim), generators,
                     final_fn=lambda x: self.guide(seg, x, cfg.guidance, contact_fn))

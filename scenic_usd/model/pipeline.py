@@ -617,6 +617,7 @@ class ScenicPipeline:
         planner=None,
         seeds: Sequence[int] = (0,),
         interactions: dict | None = None,
+        begin_interaction: bool = False,
         **overrides,
     ) -> list[GenerationResult]:
         """Generate motion visiting ``goals`` in order (the steps of the module docstring), one
@@ -635,7 +636,8 @@ class ScenicPipeline:
         set ``RolloutConfig`` fields (``config.seed`` is not used: ``seeds`` are). ``interactions``:
         {goal index: ``model.interaction.InteractionTarget``} for sit / lie goals (the
         navigation model walks to each one's approach point, then ``self.interaction`` plays
-        its script)."""
+        its script); ``begin_interaction``: the first goal's script starts at once, from the seed
+        (no walk to its approach point: the evaluation's dataset windows start next to the object)."""
         cfg = replace(config or RolloutConfig(), **overrides)
         goals, interactions = list(goals), dict(interactions or {})
         if not goals:
@@ -649,6 +651,9 @@ class ScenicPipeline:
         nsteps = len(sampler.timesteps)
         gens = [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
         states = [self.start_state(goals, surface, start, start_heading_deg, seed_motion, cfg) for _ in seeds]
+        if begin_interaction and 0 in interactions:
+            for state in states:
+                state.phase = 0
         running = list(range(len(seeds)))
         for seg_i in range(cfg.max_segments):
             if not running:
@@ -694,7 +699,7 @@ class ScenicPipeline:
                 from scenic_usd.model.interaction import stack_interaction
 
                 x0 = self.interaction.denoise(stack_interaction([s for _, s in act]), isampler, [gens[b] for b, _ in act],
-                                              cfg, self.contact_labels)
+                                              cfg, self.contact_labels, None if walk else on_step)
                 for row, (b, seg) in enumerate(act):
                     state = states[b]
                     if not self.accept_interaction(state, seg, x0[row:row + 1], len(goals), cfg):
