@@ -198,7 +198,8 @@ def interaction_targets(stage: Usd.Stage, goals: list[Goal]) -> dict:
         # the goal's heading breaks a tie between equally open sides (a stool, a bed open on both long sides)
         h = math.radians(g.heading_deg)
         hint = (g.position[0] + 10.0 * math.cos(h), g.position[1] + 10.0 * math.sin(h))
-        out[i] = InteractionTarget.from_triangles(tri, action, g.name, label=str(label).replace("_", " "), from_xy=hint)
+        out[i] = InteractionTarget.from_triangles(tri, action, g.name, label=str(label).replace("_", " "), from_xy=hint,
+                                                  target=g.target)
     return out
 
 

@@ -70,8 +70,16 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
 @click.option("--workers", type=int, default=1, show_default=True, help="Processes scoring runs in parallel.")
 @click.option("--json", "json_out", default=None, help="Write every number (per repeat and summary) to this file.")
 @click.option("--markdown", "md_out", default=None, help="Write the tables as Markdown to this file.")
+@click.option("--interaction-windows", type=int, default=None,
+              help="Interaction table: test windows with a seat or lie box (stratified sit / lie); default 60 when "
+                   "--interaction-model or --interaction-stage is given, else no interaction table; 0: only the "
+                   "--interaction-stage stages.")
+@click.option("--interaction-model", default=None,
+              help="Interaction table: the sit / lie model folder (a checkpoint folder works); default: the shipped one.")
+@click.option("--interaction-stage", "interaction_stages", multiple=True,
+              help="Interaction table: also generate this stage's goals and score its sit / lie goals (repeatable).")
 def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps, guidance, text_guidance, tolerance,
-             recogniser, seed, workers, json_out, md_out):
+             recogniser, seed, workers, json_out, md_out, interaction_windows, interaction_model, interaction_stages):
     """Measure methods side by side with the paper's metrics; prints one table per test set.
 
     \b
@@ -79,6 +87,12 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
       scenic-usd eval --data out/dataset --windows 100 --repeats 3 \\
         --methods gt,scenic,no-canon=models/no_canonicalization,motion-matching \\
         --stage samples/stairs.usda --stage samples/room.usda --json out/eval.json
+
+    \b
+    Sitting and lying (the Interaction table: ground truth, the interaction model, a nearest-
+    neighbour baseline; see scenic_usd.eval.interaction):
+      scenic-usd eval --data out/dataset --windows 0 --interaction-windows 60 \\
+        --interaction-model out/run_sit/model --interaction-stage samples/sit_room.usda
     """
     import torch
     from tqdm import tqdm
@@ -95,13 +109,22 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     torch.set_num_threads(int(os.environ.get("SCENIC_THREADS", "1")))  # see ``generate``
     if windows < 0 or repeats < 1 or workers < 1:
         raise InputError("--windows/--repeats", "windows must be >= 0, repeats and workers >= 1")
-    if windows == 0 and not stages:
+    interaction_on = interaction_windows is not None or bool(interaction_model) or bool(interaction_stages)
+    n_interaction = (60 if interaction_windows is None else interaction_windows) if interaction_on else 0
+    if n_interaction < 0:
+        raise InputError("--interaction-windows", "must be >= 0")
+    interaction_on = bool(n_interaction or interaction_stages)
+    if windows == 0 and not stages and not interaction_on:
         raise InputError("--windows", "0 windows and no --stage: nothing to evaluate")
     root = _dataset_root(data_dir)
+    interaction_folder = _interaction_model(interaction_model) if interaction_on else None
+    navigation_on = bool(windows or stages)
     spec = parse_methods(methods, model)
     for _, kind, path in spec:
         if kind == "model" and not Path(path).exists():
             raise InputError(path, "no such model folder")
+    if not navigation_on:  # the interaction table alone: no navigation methods to build or run
+        spec = []
     rec = rec_metrics = ref_feats = None
     picked, cases = [], []
     if windows:  # the test split and the recogniser; a stages-only run needs neither
@@ -139,8 +162,12 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
         return sum((1 if m.deterministic else repeats) * len(cases_) for m in ms)
 
     stage_methods = [m for m in built if not m.needs_truth]
+    interaction = None
+    if interaction_on:  # everything it needs is read before the navigation section spends its time
+        interaction = _interaction_setup(root, n_interaction, interaction_stages, interaction_folder, model,
+                                         recogniser, seed)
     bar = tqdm(total=n_runs(cases, built) + n_runs(stage_cases, stage_methods), unit="run", desc="eval",
-               dynamic_ncols=True)
+               dynamic_ncols=True, disable=not navigation_on)
     tick = lambda name: (bar.set_postfix(method=name, refresh=False), bar.update())  # noqa: E731
     results = P.evaluate(built, cases, repeats, seed, rec, ref_feats, progress=tick, workers=workers) if cases else []
     stage_results = []
@@ -149,6 +176,9 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
             r.name = f"{case.name}: {r.name}"
             stage_results.append(r)
     bar.close()
+    interaction_results = []
+    if interaction is not None:
+        interaction_results = _interaction_run(interaction, rollout, repeats, seed, workers)
 
     tables = []
     if results:
@@ -160,6 +190,11 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     if stage_results:
         tables.append(P.format_table(stage_results, title=f"Stages: {', '.join(str(s) for s in stages)}; {repeats} "
                                                            f"repeats, the stage's goals (scene metrics and goals reached)"))
+    if interaction is not None:
+        from scenic_usd.eval.interaction import format_table as interaction_table
+
+        tables.append(interaction_table(interaction_results, title=_interaction_title(interaction, repeats, sampler,
+                                                                                      steps, guidance)))
     text = "\n\n".join(tables)
     click.echo(text)
     if md_out:
@@ -174,6 +209,11 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
                "methods": [{"name": n, "kind": k, "model": p} for n, k, p in spec],
                "test": [_result_json(r) for r in results], "stages": [_result_json(r) for r in stage_results],
                "stage_files": list(stages)}
+        if interaction is not None:
+            doc["interaction"] = {
+                "model": str(interaction["model"]), "interaction_windows": [int(i) for i in interaction["picked"]],
+                "cases": [{"name": c.name, "action": c.action} for c in interaction["cases"]],
+                "stage_files": list(interaction_stages), "results": [_result_json(r) for r in interaction_results]}
         write_text_atomic(json_out, json.dumps(doc, indent=2, default=float) + "\n")
 
 
@@ -184,6 +224,83 @@ def _stage_case(path: str):
 
     scene = read_scene(open_stage(path))
     return stage_case(Path(path).stem, scene.goals, scene.start, scene.surface)
+
+
+def _interaction_model(path: str | None) -> Path:
+    """The interaction model folder: ``path`` (a model, run or checkpoint folder), else the
+    shipped one; refused when there is none."""
+    from scenic_usd.generate import DEFAULT_INTERACTION_MODEL
+    from scenic_usd.model.bundle import resolve_model_folder
+
+    if path:
+        return resolve_model_folder(path)
+    if not (DEFAULT_INTERACTION_MODEL / "model.safetensors").is_file():
+        raise InputError("--interaction-model", f"no shipped interaction model ({DEFAULT_INTERACTION_MODEL}); pass "
+                                                f"--interaction-model FOLDER")
+    return DEFAULT_INTERACTION_MODEL
+
+
+def _interaction_setup(root: Path, n: int, stage_paths, folder: Path, model: str | None, recogniser: str | None,
+                       seed: int) -> dict:
+    """The interaction table's inputs: cases, stages, the pipeline with both models, the
+    nearest-neighbour database (the training split's interaction windows) and the recogniser."""
+    from scenic_usd.eval import interaction as I
+    from scenic_usd.eval.recogniser import load_recogniser
+    from scenic_usd.generate import load_generator
+    from scenic_usd.train.dataset import InteractionWindows, MotionWindows
+
+    from scenic_usd.model.bundle import resolve_model_folder
+
+    try:
+        pipe = load_generator(resolve_model_folder(model) if model else None, interaction_model=folder).pipeline
+    except InputError:
+        raise
+    except ValueError as e:  # a navigation model given as the interaction model
+        raise InputError(folder, str(e)) from None
+    rec, rec_metrics = load_recogniser(recogniser or DEFAULT_RECOGNISER)
+    missing = [a for a in ("sit", "lie") if a not in rec.cfg.classes]
+    if missing:
+        raise InputError(recogniser or DEFAULT_RECOGNISER, f"recogniser has no class {' or '.join(missing)}: it cannot "
+                                                           f"score the interaction table's text accuracy")
+    cases, picked, ref, nn = [], [], None, None
+    if n:
+        test = InteractionWindows.of(MotionWindows(root, "test"))
+        picked = I.select_cases(test, n, seed)
+        cases = I.interaction_cases(test, picked, basis=pipe.interaction.basis)
+        ref = I.reference_features(rec, test)
+        nn = I.NearestNeighbour.from_windows(InteractionWindows.of(MotionWindows(root, "train")))
+    stages = [I.stage_case(p) for p in stage_paths]
+    return {"cases": cases, "picked": picked, "stages": stages, "pipe": pipe, "nn": nn, "recogniser": rec,
+            "rec_metrics": rec_metrics, "reference": ref, "model": folder, "root": root}
+
+
+def _interaction_run(setup: dict, rollout, repeats: int, seed: int, workers: int) -> list:
+    from tqdm import tqdm
+
+    from scenic_usd.eval import interaction as I
+
+    bar = tqdm(total=len(setup["cases"]) + len(setup["stages"]), unit="case", desc="interaction", dynamic_ncols=True)
+    try:
+        return I.evaluate(setup["cases"], setup["stages"], setup["pipe"], setup["nn"], repeats, seed,
+                          setup["recogniser"], setup["reference"], config=rollout, workers=workers,
+                          progress=lambda name: (bar.set_postfix(case=name, refresh=False), bar.update()))
+    finally:
+        bar.close()
+
+
+def _interaction_title(setup: dict, repeats: int, sampler: str, steps, guidance: bool) -> str:
+    cases = setup["cases"]
+    sit = sum(c.action == "sit" for c in cases)
+    parts = []
+    if cases:
+        parts.append(f"{len(cases)} test windows with a seat or lie box of {setup['root']} ({sit} sit, "
+                     f"{len(cases) - sit} lie)")
+    if setup["stages"]:
+        parts.append(f"stages {', '.join(s.name for s in setup['stages'])} (their sit / lie goals)")
+    return (f"Interaction: {'; '.join(parts)}; {repeats} repeats, {sampler}"
+            f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
+            f"interaction model {setup['model']}; recogniser test accuracy "
+            f"{setup['rec_metrics'].get('test_accuracy', float('nan')):.3f}")
 
 
 def _result_json(r) -> dict:

@@ -309,22 +309,28 @@ COLUMNS = (  # key, heading, format, better
 )
 
 
-def format_table(results: Sequence[MethodResult], markdown: bool = True, title: str = "") -> str:
-    """The results as a Markdown (or plain) table: mean ± 95 % CI half-width per cell."""
-    keys = [c for c in COLUMNS if any(c[0] in r.summary for r in results)]
-    head = ["Method"] + [h for _, h, _, _ in keys]
-    rows = []
-    for r in results:
-        cells = [r.name]
-        for key, _, fmt, _ in keys:
-            mean, ci = r.summary.get(key, (float("nan"), float("nan")))
-            if not math.isfinite(mean):
-                cells.append("-")
-            elif ci and math.isfinite(ci) and ci > 0:
-                cells.append(f"{fmt.format(mean)} ± {fmt.format(ci)}")
-            else:
-                cells.append(fmt.format(mean))
-        rows.append(cells)
+def format_table(results: Sequence[MethodResult], markdown: bool = True, title: str = "", columns=COLUMNS,
+                 by_metric: bool = False) -> str:
+    """The results as a Markdown (or plain) table: mean ± 95 % CI half-width per cell.
+    ``columns``: (key, heading, format, better) of the metrics shown (default this table's);
+    ``by_metric``: one row per metric and one column per method instead (``eval.interaction``)."""
+    keys = [c for c in columns if any(c[0] in r.summary for r in results)]
+
+    def cell(r: MethodResult, key: str, fmt: str) -> str:
+        mean, ci = r.summary.get(key, (float("nan"), float("nan")))
+        if not math.isfinite(mean):
+            return "-"
+        if ci and math.isfinite(ci) and ci > 0:
+            return f"{fmt.format(mean)} ± {fmt.format(ci)}"
+        return fmt.format(mean)
+
+    if by_metric:
+        head = ["Metric"] + [r.name for r in results]
+        rows = [[f"{h} ({better})" if better and better != "-" else h] + [cell(r, key, fmt) for r in results]
+                for key, h, fmt, better in keys]
+    else:
+        head = ["Method"] + [h for _, h, _, _ in keys]
+        rows = [[r.name] + [cell(r, key, fmt) for key, _, fmt, _ in keys] for r in results]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
     out = [title] if title else []

@@ -163,6 +163,7 @@ class RolloutState:
     segments: int = 0
     phase: int = -1  # a sit / lie goal's script phase (model.interaction), -1: walking (the navigation model)
     phase_segments: int = 0  # segments spent in that phase
+    held: int = 0  # frames in a row the sit / lie goal's condition has held (seated, lying)
     text_ids: dict[str, int] = field(default_factory=dict)
 
     def text_id(self, text: str) -> int:
@@ -688,7 +689,7 @@ class ScenicPipeline:
                                               cfg):
                         continue
                     if state.active in interactions:  # at the approach point: the interaction model takes over
-                        state.phase, state.phase_segments = 0, 0
+                        state.phase, state.phase_segments, state.held = 0, 0, 0
                         continue
                     state.reached[state.active] = True
                     if last_goal:
@@ -714,10 +715,11 @@ class ScenicPipeline:
     def accept_interaction(self, state: RolloutState, seg, x0: torch.Tensor, n_goals: int, cfg: RolloutConfig) -> bool:
         """Append an interaction segment's 30 frames and move its script on (``model.interaction``):
         a phase ends when its condition has held for ``SETTLED_FRAMES`` frames or its segments are
-        spent; the goal counts as reached when its first phase (sitting or lying down) got there.
-        True when the script is over. The frames' stored text vectors are the navigation model's,
-        so its text ramp goes on from them when it takes over again."""
-        from scenic_usd.model.interaction import CONDITIONS, settled
+        spent; the goal counts as reached once the body has been seated (lying) for
+        ``SUCCESS_FRAMES`` frames in a row. True when the script is over. The frames' stored text
+        vectors are the navigation model's, so its text ramp goes on from them when it takes over
+        again."""
+        from scenic_usd.model.interaction import CONDITIONS, GOAL_CONDITION, SUCCESS_FRAMES, settled
 
         pos, rot, con, joints = self.interaction.new_frames(seg, x0)
         emb = torch.from_numpy(self.text.embed([seg.text_name])).to(self.device)
@@ -725,14 +727,14 @@ class ScenicPipeline:
         temb, state.blend = blend_text_sequence(emb[None].expand(1, len(pos), -1), ids, cfg.blend_frames, state.blend)
         state.append(pos, rot, con, temb[0], state.active, seg.text_name)
         state.phase_segments += 1
-        phase = seg.phase
+        phase, seat, world = seg.phase, seg.target.seat, joints.detach().cpu().numpy()
+        for m in CONDITIONS[GOAL_CONDITION[seg.target.action]](world, seat):
+            state.held = state.held + 1 if m else 0
+            state.reached[state.active] |= state.held >= SUCCESS_FRAMES
         if phase.until is None:
             over = state.phase_segments >= phase.segments
         else:
-            ok = settled(CONDITIONS[phase.until](joints.detach().cpu().numpy(), seg.target.seat))
-            if ok and state.phase == 0:
-                state.reached[state.active] = True
-            over = ok or state.phase_segments >= phase.segments
+            over = settled(CONDITIONS[phase.until](world, seat)) or state.phase_segments >= phase.segments
         if over:
             state.phase, state.phase_segments = state.phase + 1, 0
         return state.phase >= len(seg.target.script(state.active == n_goals - 1))

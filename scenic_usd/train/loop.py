@@ -4,9 +4,17 @@ Objective (per window, future frames 10..39 only; the seed frames are given and 
 
     loss = || x0_hat - x0 ||^2  (mean over the 139 normalised features)
          + fk_weight (4) * mean_j || FK(x0_hat)_j - FK(x0)_j ||^2  (joint positions, metres^2)
+         + vel_weight * mean_j || dFK(x0_hat)_j - dFK(x0)_j ||^2  (joint velocities, metres^2 per frame^2)
 
 where FK runs ``scenic_usd.body.kinematics.forward_kinematics`` on the denormalised root
-translation and Gram-Schmidt-orthonormalised 6D rotations, in the canonical frame. Per step:
+translation and Gram-Schmidt-orthonormalised 6D rotations, in the canonical frame, and d is
+the difference between consecutive frames (from the last seed frame on: MDM's velocity loss).
+The velocity term (``vel_weight``, 0 by default, which is how the v2 navigation model was
+trained) is there because the per-frame terms barely see jitter at low noise: an x0 predicted
+from x_t near t = 0 keeps x_t's leftover noise (sqrt(1 - alphabar_0) = 0.025 in normalised
+units, centimetres of root position) at almost no cost in those terms, and the model v2's raw
+samples move their joints at 3-5 m/s on test windows whose ground truth moves 0.01-1.3 m/s
+(the final-step smoothing hides most of it). Per step:
 a random diffusion step t ~ U{0..99}, x_t = q_sample(x0, t); text per frame (ramped at text
 changes, dropped to the learned null vector for 10% of windows, for classifier-free
 guidance); scene tokens along the ground-truth root path perturbed by smooth noise of size
@@ -86,6 +94,7 @@ class TrainConfig:
     ema_decay: float = 0.999
     grad_clip: float = 1.0
     fk_weight: float = 4.0
+    vel_weight: float = 0.0  # joint-velocity loss (see the module docstring); 0: off, as the v2 models trained
     text_dropout: float = 0.1
     cfg_scale: float = 1.0  # the exported model's default text guidance (chosen by measurement; set on export)
     blend_frames: int = 10
@@ -216,14 +225,18 @@ def window_loss(model, batch: dict, mcfg: DenoiserConfig, tcfg: TrainConfig, nor
                                               noise=rng.randn(b, pos_c.shape[1] + 4, 4))
             scene = scene_features(pos_c, heading, cb["frame"], cb["patch"])
         rot_gt, pos_gt, _ = unpack_features(x0_raw)
-        joints_gt, _ = forward_kinematics(pos_gt[:, k:], rotation_6d_to_matrix(rot_gt[:, k:]))
+        joints_gt, _ = forward_kinematics(pos_gt[:, k - 1:], rotation_6d_to_matrix(rot_gt[:, k - 1:]))
     pred = model(x_t, t, x0[:, :k], text, scene, cb["goal"], text_drop=drop, alpha_bar=schedule.alphas_cumprod[t],
                  obj=cb["obj"])
     l_x0 = (pred[:, k:] - x0[:, k:]).pow(2).mean()
-    rot_p, pos_p, _ = unpack_features(normalizer.denormalize(pred[:, k:]))
+    rot_p, pos_p, _ = unpack_features(normalizer.denormalize(pred[:, k - 1:]))  # the seed's last frame: given
     joints_p, _ = forward_kinematics(pos_p, rotation_6d_to_matrix(rot_p))
-    l_fk = (joints_p - joints_gt).pow(2).sum(-1).mean()
-    return {"loss": l_x0 + tcfg.fk_weight * l_fk, "x0": l_x0, "fk": l_fk}
+    l_fk = (joints_p[:, 1:] - joints_gt[:, 1:]).pow(2).sum(-1).mean()
+    loss = l_x0 + tcfg.fk_weight * l_fk
+    if tcfg.vel_weight > 0:
+        vel = lambda j: j[:, 1:] - j[:, :-1]  # noqa: E731
+        loss = loss + tcfg.vel_weight * (vel(joints_p) - vel(joints_gt)).pow(2).sum(-1).mean()
+    return {"loss": loss, "x0": l_x0, "fk": l_fk}
 
 
 def fit_normalizer(data: MotionWindows, mcfg: DenoiserConfig, chunk: int = 512) -> Normalizer:
