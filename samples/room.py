@@ -31,14 +31,21 @@ _FURNITURE = [  # (class, parts (centre (x, y, z), size (x, y, z))), in object i
                ((-1.2, -0.95, 0.675), (0.45, 0.05, 0.45))]),  # back rest
     ("cabinet", [((1.6, -2.25, 0.45), (1.2, 0.45, 0.9))]),
 ]
-_W, _D = ROOM[0] / 2, ROOM[1] / 2
-OBJECTS = [  # (id, class, centre (x, y, z), size (x, y, z)); one object may have several parts
-    (1, "floor", (0.0, 0.0, -0.05), (ROOM[0], ROOM[1], 0.1)),
-    (2, "wall", (0.0, _D + 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
-    (3, "wall", (0.0, -_D - 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
-    (4, "wall", (_W + 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
-    (5, "wall", (-_W - 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
-] + [(6 + k, cls, c, size) for k, (cls, parts) in enumerate(_FURNITURE) for c, size in parts]
+def room_objects(room: tuple[float, float], furniture) -> list:
+    """(id, class, centre (x, y, z), size (x, y, z)) boxes: a floor of ``room`` (x, y) metres
+    centred on the origin, four walls 2.5 m high outside it (ids 1-5), then ``furniture``
+    ((class, parts) with parts (centre, size)) from id 6, one id per piece of furniture."""
+    w, d = room[0] / 2, room[1] / 2
+    return [
+        (1, "floor", (0.0, 0.0, -0.05), (room[0], room[1], 0.1)),
+        (2, "wall", (0.0, d + 0.05, 1.25), (room[0] + 0.2, 0.1, 2.5)),
+        (3, "wall", (0.0, -d - 0.05, 1.25), (room[0] + 0.2, 0.1, 2.5)),
+        (4, "wall", (w + 0.05, 0.0, 1.25), (0.1, room[1], 2.5)),
+        (5, "wall", (-w - 0.05, 0.0, 1.25), (0.1, room[1], 2.5)),
+    ] + [(6 + k, cls, c, size) for k, (cls, parts) in enumerate(furniture) for c, size in parts]
+
+
+OBJECTS = room_objects(ROOM, _FURNITURE)  # one object may have several parts
 SOFA = 6  # object ids
 CLASSES = {"floor": 1, "wall": 2, "sofa": 3, "table": 4, "chair": 5, "cabinet": 6}
 PALETTE = {"floor": (170, 150, 120), "wall": (220, 220, 210), "sofa": (60, 90, 160), "table": (120, 80, 50),

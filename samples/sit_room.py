@@ -18,12 +18,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from room import _table, write_room_replica
+from room import _table, room_objects, write_room_replica
 
 ROOM = (7.0, 6.0)  # floor size in metres, centred on the origin; walls 2.5 m high outside it
 NAME = "sit_room"  # the Replica folder, hence the mesh prim and the stage's recorded source
 
-_W, _D = ROOM[0] / 2, ROOM[1] / 2
 
 CHAIR_SEAT = ((-2.0, 1.8, 0.225), (0.45, 0.45, 0.45))  # (centre, size): top at 0.45 m
 SOFA_SEAT = ((1.0, 2.35, 0.21), (2.0, 0.8, 0.42))  # top at 0.42 m
@@ -40,13 +39,7 @@ _FURNITURE = [  # (class, parts (centre (x, y, z), size (x, y, z))), in object i
              ((3.4, -2.25, 0.5), (0.1, 1.4, 1.0))]),  # headboard at the east end
     ("table", _table(-0.6, 2.6, 0.5, 0.5, 0.55)),  # side table by the sofa's west arm
 ]
-OBJECTS = [  # (id, class, centre (x, y, z), size (x, y, z)); one object may have several parts
-    (1, "floor", (0.0, 0.0, -0.05), (ROOM[0], ROOM[1], 0.1)),
-    (2, "wall", (0.0, _D + 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
-    (3, "wall", (0.0, -_D - 0.05, 1.25), (ROOM[0] + 0.2, 0.1, 2.5)),
-    (4, "wall", (_W + 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
-    (5, "wall", (-_W - 0.05, 0.0, 1.25), (0.1, ROOM[1], 2.5)),
-] + [(6 + k, cls, c, size) for k, (cls, parts) in enumerate(_FURNITURE) for c, size in parts]
+OBJECTS = room_objects(ROOM, _FURNITURE)  # (id, class, centre, size); one object may have several parts
 CHAIR, SOFA, BED, TABLE = 6, 7, 8, 9  # object ids
 CLASSES = {"floor": 1, "wall": 2, "chair": 3, "sofa": 4, "bed": 5, "table": 6}
 PALETTE = {"floor": (170, 150, 120), "wall": (220, 220, 210), "chair": (110, 75, 45), "sofa": (60, 90, 160),

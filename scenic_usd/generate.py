@@ -124,6 +124,15 @@ class LoadedModel:
     pipeline: ScenicPipeline
     model_id: str
     model_hash: str
+    interaction_id: str = ""  # the sit / lie model, where one is loaded
+    interaction_hash: str = ""
+
+    def provenance(self, interactions: bool) -> tuple[str, str]:
+        """(model id, hash) a shot records: the navigation model's, joined by "+" with the
+        interaction model's when the shot has sit / lie goals."""
+        if interactions and self.interaction_id:
+            return f"{self.model_id}+{self.interaction_id}", f"{self.model_hash}+{self.interaction_hash}"
+        return self.model_id, self.model_hash
 
 
 def load_generator(model: str | os.PathLike | None = None, text_encoder: Callable | None = None,
@@ -141,7 +150,7 @@ def load_generator(model: str | os.PathLike | None = None, text_encoder: Callabl
         raise InputError(folder, "no model here (expected model.safetensors and config.json)")
     net, bundle = load_model(folder)
     text = bundle.conditioner(TextEmbeddingCache(encoder=text_encoder)) if text_encoder else None
-    inter = None
+    inter, iid, ihash = None, "", ""
     ifolder = Path(interaction_model) if interaction_model else DEFAULT_INTERACTION_MODEL
     if interaction and (interaction_model or (ifolder / "model.safetensors").exists()):
         from scenic_usd.model.interaction import InteractionModel
@@ -151,8 +160,9 @@ def load_generator(model: str | os.PathLike | None = None, text_encoder: Callabl
         inter = InteractionModel.from_pretrained(ifolder, runtime=runtime)
         if text_encoder:
             inter.text = inter.bundle.conditioner(TextEmbeddingCache(encoder=text_encoder))
+        iid, ihash = ifolder.name, model_hash(ifolder)
     return LoadedModel(ScenicPipeline(net, bundle, text, runtime=runtime, interaction=inter), model_id=folder.name,
-                       model_hash=model_hash(folder))
+                       model_hash=model_hash(folder), interaction_id=iid, interaction_hash=ihash)
 
 
 def model_hash(folder: Path) -> str:
@@ -311,7 +321,8 @@ def generate(
                          interactions=scene.interactions)
     samples = [Sample(seed, res.root_pos, res.local_rot, res.contacts, list(res.texts), res.goal_index,
                       list(res.reached)) for seed, res in zip(seeds, runs)]
-    result = GenerateResult(samples, goals, start, model_id=loaded.model_id, model_hash=loaded.model_hash, steps=steps,
+    used_id, used_hash = loaded.provenance(bool(scene.interactions))
+    result = GenerateResult(samples, goals, start, model_id=used_id, model_hash=used_hash, steps=steps,
                             text_guidance=pipe.cfg_scale(rollout))
     if route is not None:
         from scenic_usd.stage.contract import StageFrame

@@ -38,6 +38,19 @@ def test_weights_load_without_pickle(monkeypatch):
     assert info  # config travels with the weights
 
 
+def test_the_interaction_model_ships_beside_it_and_loads_without_pickle(monkeypatch):
+    from scenic_usd.generate import DEFAULT_INTERACTION_MODEL
+    from scenic_usd.model.bundle import load_model
+    from scenic_usd.model.objects import OBJECT_DIM, basis_points
+
+    monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("torch.load must not be used for shipped weights"))
+    model, bundle = load_model(DEFAULT_INTERACTION_MODEL)
+    assert bundle.config.object_dim == OBJECT_DIM and not bundle.config.scene_embedding
+    np.testing.assert_array_equal(bundle.object_basis, basis_points())  # the basis ships with the weights
+    assert (DEFAULT_INTERACTION_MODEL / "MODEL_CARD.md").exists()
+    assert (DEFAULT_INTERACTION_MODEL / "model.safetensors").stat().st_size < 30 * 2**20
+
+
 def _terrain_stage(cli, tmp_path, spec, start, goals):
     spec_path = tmp_path / "t.json"
     spec_path.write_text(json.dumps(spec))

@@ -65,7 +65,8 @@ first ``N_SEED`` frames of the rollout are its seed and excluded), against its o
   no value). The points are those the dataset fitted the seat's top to (``support_points``:
   the buttocks for sitting, the trunk for lying): the feet under a chair and the hands beside
   a sofa are over the footprint but below its top without touching it;
-* success: seated (or lying) held for at least ``HOLD_FRAMES`` = 30 consecutive frames (1 s)
+* success: seated (or lying) held for at least ``SUCCESS_FRAMES`` = 30 consecutive frames (1 s;
+  ``model.interaction``, where a sit / lie goal counts as reached by the same rule)
   (``model.interaction.settled``). A ground-truth window has only 30 frames after its seed, so
   it succeeds only when all of them are seated (or lying): the ground-truth row is the share of
   test windows that show such a hold, not a ceiling;
@@ -107,9 +108,7 @@ from scenic_usd.goal import Goal
 N_SEED = 10
 WINDOW = 40  # recogniser windows
 STEP = 30  # frames a nearest-neighbour step (and an interaction segment) adds
-HOLD_FRAMES = 30  # success: seated / lying this many consecutive frames (1 s at 30 fps)
 ACTION_OF_KIND = {"seat": "sit", "lie": "lie"}
-CONDITION = {"sit": "seated", "lie": "lying"}  # model.interaction.CONDITIONS
 FIRST_PHASE = {"sit": "sit_down", "lie": "lie_down"}
 W_OBJECT = 1.0  # nearest neighbour: weight of the mean squared BPS difference (m^2)
 W_POSE = 1.0  # ... and of the mean squared joint position difference over the 10 seed frames (m^2)
@@ -300,15 +299,15 @@ def score_frames(joints: np.ndarray, points: np.ndarray, frames: np.ndarray, tar
                  window_from: int) -> dict:
     """The per-run metrics on ``frames`` (indices into the motion's joints (T, 22, 3) and proxy
     points (T, P, 3), world); recogniser windows from frame ``window_from`` on."""
-    from scenic_usd.model.interaction import CONDITIONS, settled
+    from scenic_usd.model.interaction import CONDITIONS, GOAL_CONDITION, SUCCESS_FRAMES, settled
 
     seat = target.seat
     local = seat.to_local(points[frames])
-    ok = CONDITIONS[CONDITION[action]](joints[frames], seat)
+    ok = CONDITIONS[GOAL_CONDITION[action]](joints[frames], seat)
     return {
         "penetration_cm": penetration_cm(local, target.sdf),
         "contact_gap_cm": contact_gap_cm(local, ok, seat, support_points()[action]),
-        "success": float(settled(ok, HOLD_FRAMES)),
+        "success": float(settled(ok, SUCCESS_FRAMES)),
         "frames": int(len(frames)),
         "windows": recogniser_windows(joints[:frames[-1] + 1] if len(frames) else joints, window_from),
         "action": action,

@@ -40,7 +40,7 @@ from scenic_usd.diffusion.samplers import make_sampler, sample
 from scenic_usd.goal import Goal
 from scenic_usd.model.bundle import ModelBundle
 from scenic_usd.model.denoiser import Denoiser
-from scenic_usd.model.features import Frame, from_canonical, pack_features, to_canonical, unpack_features
+from scenic_usd.model.features import Frame, pack_features, to_canonical
 from scenic_usd.model.objects import ObjectShape, basis_points, object_features, object_shape, stack_shapes
 from scenic_usd.model.scene import HeightPatch
 from scenic_usd.model.text import TextBlendState, blend_text_sequence
@@ -275,19 +275,10 @@ class InteractionModel:
         return InteractionSegment(target, phase, frame, patch, seed_x, text, obj, name)
 
     def decode_world(self, x0: torch.Tensor, frame: Frame, local: bool = False):
-        """Normalised features -> joints (B, N, 22, 3), proxy points, contacts, root, rotation
-        matrices; in the world, or in the object frame when ``local``."""
-        from scenic_usd.body.proxy import pose_points
-        from scenic_usd.model.pipeline import body_constants
+        """``model.pipeline.decode_world`` with this model's normaliser."""
+        from scenic_usd.model.pipeline import decode_world
 
-        rot6d, pos, con = unpack_features(self.normalizer.denormalize(x0))
-        if not local:
-            pos, rot6d = from_canonical(pos, rot6d, frame)
-        mats = rotation_6d_to_matrix(rot6d)
-        joints, grot = forward_kinematics(pos, mats)
-        bc = body_constants()
-        pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
-        return joints, pts, con, pos, mats
+        return decode_world(x0, frame, self.normalizer, local)
 
     def denoise(self, seg: InteractionSegment, sampler, generators, cfg, contact_fn=None, on_step=None) -> torch.Tensor:
         """x0 (B, N, D): the reverse process, then the floor's and the object's guidance."""

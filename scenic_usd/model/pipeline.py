@@ -257,6 +257,19 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
     return torch.cat([xy, pos[:, 2:]], -1), torch.cat([root[:, None], rot6d[:, 1:]], 1)
 
 
+def decode_world(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False):
+    """Normalised features (B, N, D) -> joints (B, N, 22, 3), proxy points (B, N, P, 3), contacts,
+    root positions and local rotation matrices: in the world, or in ``frame`` when ``local``."""
+    rot6d, pos, con = unpack_features(normalizer.denormalize(x0))
+    if not local:
+        pos, rot6d = from_canonical(pos, rot6d, frame)
+    mats = rotation_6d_to_matrix(rot6d)
+    joints, grot = forward_kinematics(pos, mats)
+    bc = body_constants()
+    pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
+    return joints, pts, con, pos, mats
+
+
 FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far above it
 CONTACT_MIN_RUN = 6  # frames: the shortest contact state the clean-up keeps (see ScenicPipeline.cleanup)
 CONTACT_BLEND = 6  # frames of blend in and out of a foot pin
@@ -352,14 +365,7 @@ class ScenicPipeline:
         return pos, rot, torch.ones(k, 4)
 
     def _decode_world(self, x0: torch.Tensor, frame: Frame):
-        """Normalised features -> world joints (B, N, 22, 3), proxy points, contacts, root, 6D."""
-        rot6d, pos, con = unpack_features(self.normalizer.denormalize(x0))
-        pos, rot6d = from_canonical(pos, rot6d, frame)
-        mats = rotation_6d_to_matrix(rot6d)
-        joints, grot = forward_kinematics(pos, mats)
-        bc = body_constants()
-        pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
-        return joints, pts, con, pos, mats
+        return decode_world(x0, frame, self.normalizer)
 
     # ------------------------------------------------------------------ rollout steps
     def start_state(self, goals: list[Goal], surface, start, start_heading_deg: float, seed_motion: dict | None,
