@@ -44,6 +44,7 @@ if TYPE_CHECKING:  # torch loads only when a model does
 DEFAULT_MODEL = Path(scenic_usd.__file__).resolve().parent / "assets" / "scenic_default"
 DEFAULT_INTERACTION_MODEL = DEFAULT_MODEL.parent / "scenic_interaction"  # sit / lie (model.interaction)
 MAX_GOAL_HOVER_M = 0.5  # a goal may float this far above the surface below it (an action's target)
+MAX_GOAL_FROM_SEAT_M = 0.5  # a sit / lie goal stands on its object's seat, or this close to it
 ROUTE_LIFT_M = 0.02  # the planned path's guide curve floats this far above the surface, so it shows
 
 
@@ -208,8 +209,13 @@ def interaction_targets(stage: Usd.Stage, goals: list[Goal]) -> dict:
         # the goal's heading breaks a tie between equally open sides (a stool, a bed open on both long sides)
         h = math.radians(g.heading_deg)
         hint = (g.position[0] + 10.0 * math.cos(h), g.position[1] + 10.0 * math.sin(h))
-        out[i] = InteractionTarget.from_triangles(tri, action, g.name, label=str(label).replace("_", " "), from_xy=hint,
-                                                  target=g.target)
+        out[i] = t = InteractionTarget.from_triangles(tri, action, g.name, label=str(label).replace("_", " "),
+                                                      from_xy=hint, target=g.target)
+        local = t.seat.to_local(np.array([[g.position[0], g.position[1], t.seat.origin[2]]]))[0]
+        off = float(np.hypot(*np.maximum(np.abs(local[:2]) - np.asarray(t.seat.half), 0.0)))
+        if off > MAX_GOAL_FROM_SEAT_M:
+            raise InputError(g.name, f"the {action} goal is {off:.2f} m from the seat of its target {g.target}: "
+                                     "place it on the object")
     return out
 
 

@@ -11,7 +11,8 @@ the object's frame (origin on the floor under the seat's centre, +x its front).
    away from it (``approach_goal``: the goal the navigation model and the planner see).
 2. **Script**: then the interaction model runs segments in the object's frame, with the object
    token computed from the last seed frame, through the phases of ``SCRIPTS``: sit down (until
-   the body is seated, ``seated_frames``) then hold seated for ``HOLD_SEGMENTS``; for lying,
+   the body is seated, ``seated_frames``) then hold seated for ``HOLD_SEGMENTS`` (and up to
+   ``EXTRA_HOLD_SEGMENTS`` more, until the goal is reached); for lying,
    lie down (until ``lying_frames``) and hold. When another goal follows, the script goes on
    to stand up (until ``standing_frames``) and the navigation model walks on. A phase that does
    not reach its condition within its segment budget moves on anyway. The goal counts as
@@ -57,6 +58,7 @@ PHASE_TEXT = {
     "get_up": "a person gets up from lying on the {o}",
 }
 HOLD_SEGMENTS = 2  # 60 frames (2 s at 30 fps) seated or lying before the next goal
+EXTRA_HOLD_SEGMENTS = 2  # a hold goes on for up to this many more until the goal is reached
 APPROACH_TOLERANCE_M = 0.2
 # the collision term's weight beside the floor's physics weight (3), per action: measured on
 # the acceptance test's armchair and sofa (tests/test_generate_sit.py, 3 seeds), see the model card

@@ -725,7 +725,8 @@ class ScenicPipeline:
         ``SUCCESS_FRAMES`` frames in a row. True when the script is over. The frames' stored text
         vectors are the navigation model's, so its text ramp goes on from them when it takes over
         again."""
-        from scenic_usd.model.interaction import CONDITIONS, GOAL_CONDITION, SUCCESS_FRAMES, settled
+        from scenic_usd.model.interaction import CONDITIONS, EXTRA_HOLD_SEGMENTS, GOAL_CONDITION, SUCCESS_FRAMES, \
+            settled
 
         pos, rot, con, joints = self.interaction.new_frames(seg, x0)
         emb = torch.from_numpy(self.text.embed([seg.text_name])).to(self.device)
@@ -737,8 +738,9 @@ class ScenicPipeline:
         for m in CONDITIONS[GOAL_CONDITION[seg.target.action]](world, seat):
             state.held = state.held + 1 if m else 0
             state.reached[state.active] |= state.held >= SUCCESS_FRAMES
-        if phase.until is None:
-            over = state.phase_segments >= phase.segments
+        if phase.until is None:  # a hold: its segments, and on until the goal is reached (a few more at most)
+            over = state.phase_segments >= phase.segments and (
+                state.reached[state.active] or state.phase_segments >= phase.segments + EXTRA_HOLD_SEGMENTS)
         else:
             over = settled(CONDITIONS[phase.until](world, seat)) or state.phase_segments >= phase.segments
         if over:
