@@ -60,9 +60,10 @@ PHASE_TEXT = {
 HOLD_SEGMENTS = 2  # 60 frames (2 s at 30 fps) seated or lying before the next goal
 EXTRA_HOLD_SEGMENTS = 2  # a hold goes on for up to this many more until the goal is reached
 APPROACH_TOLERANCE_M = 0.2
-# the collision term's weight beside the floor's physics weight (3), per action: measured on
-# the acceptance test's armchair and sofa (tests/test_generate_sit.py, 3 seeds), see the model card
-OBJECT_WEIGHT = {"sit": 300.0, "lie": 30.0}
+# the collision term's weight beside the floor's physics weight (3), per action, measured (model
+# card): sitting 300 -> 1000 took the eval's penetration from 1.03 to 0.78 cm at the same success;
+# lying at 100 or 300 pushed the body off the sofa on the acceptance test (no lying frame at all)
+OBJECT_WEIGHT = {"sit": 1000.0, "lie": 30.0}
 SETTLED_FRAMES = 10  # a condition holds this many frames in a row: the phase is done
 SUCCESS_FRAMES = 30  # seated / lying this many frames in a row (1 s): the goal is reached
 
