@@ -169,10 +169,13 @@ def guide_x0(
     smooth_dims: int | None = None,
     goal_fn: Callable | None = None,
     contact_fn: Callable | None = None,
+    extra_fn: Callable | None = None,
 ) -> torch.Tensor:
     """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed),
     with ``temporal_smooth`` of channels ``:smooth_dims`` before and after (none when
-    ``smooth_dims`` is None); ``goal_fn`` adds the goal term (see ``guidance_losses``).
+    ``smooth_dims`` is None); ``goal_fn`` adds the goal term (see ``guidance_losses``);
+    ``extra_fn(x) -> (B,)`` any further per-window term, weighted by the caller (the
+    interaction model's collision with its object).
 
     The contact labels are read once from the smoothed x0 and held fixed:
     ``contact_fn(joints, contacts) -> (B, N, 4)`` 0/1 labels from its decoded joints and contact
@@ -201,6 +204,8 @@ def guide_x0(
                                    first=n_fixed - lo)["total"]
             if goal_fn is not None:
                 loss = loss + cfg.goal_weight * goal_fn(x).sum()
+            if extra_fn is not None:
+                loss = loss + extra_fn(x).sum()
             loss.backward()
             opt.step()
             if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)

@@ -100,10 +100,11 @@ from scenic_usd.body.kinematics import forward_kinematics
 from scenic_usd.body.proxy import default_proxy
 from scenic_usd.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_6d_to_matrix
 from scenic_usd.errors import InputError
-from scenic_usd.eval.protocol import MethodResult, patch_surface, select_windows
+from scenic_usd.eval.protocol import MethodResult, patch_surface, result_dict, select_windows
 from scenic_usd.eval.recogniser import fixed_length
 from scenic_usd.eval.stats import fid, mean_ci
 from scenic_usd.goal import Goal
+from scenic_usd.motion._rot import yaw_matrix
 
 N_SEED = 10
 WINDOW = 40  # recogniser windows
@@ -177,11 +178,7 @@ def _object_label(windows, i: int) -> str:
 def _moved(target, origin, yaw: float):
     """``target`` (its shape and SDF are in the object frame) for the same object placed at
     ``origin`` facing ``yaw``: the seat moved with it, its approach point too."""
-    s = target.seat
-    moved = replace(s, origin=tuple(float(v) for v in origin), yaw=float(yaw),
-                    approach_heading=float(yaw) + (s.approach_heading - s.yaw))
-    approach = moved.to_world(s.to_local(np.array([*s.approach, s.origin[2]])))[:2]
-    return replace(target, seat=replace(moved, approach=(float(approach[0]), float(approach[1]))))
+    return replace(target, seat=replace(target.seat, origin=tuple(float(v) for v in origin), yaw=float(yaw)))
 
 
 def interaction_cases(windows, indices: Sequence[int], basis: np.ndarray | None = None) -> list[InteractionCase]:
@@ -352,16 +349,9 @@ def _yaw(rot: np.ndarray) -> np.ndarray:
     return np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
 
 
-def _rz(a) -> np.ndarray:
-    a = np.asarray(a, np.float64)
-    c, s = np.cos(a), np.sin(a)
-    z, o = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
 def to_object_frame(root_pos: np.ndarray, local_rot: np.ndarray, origin, yaw: float):
     """World root (T, 3) and local rotations (T, 22, 3, 3) into an object frame (origin, yaw)."""
-    r = _rz(-yaw)
+    r = yaw_matrix(-yaw)
     pos = (np.asarray(root_pos, np.float64) - np.asarray(origin, np.float64)) @ r.T
     rot = np.array(local_rot, np.float64)
     rot[..., 0, :, :] = r @ rot[..., 0, :, :]
@@ -369,7 +359,7 @@ def to_object_frame(root_pos: np.ndarray, local_rot: np.ndarray, origin, yaw: fl
 
 
 def from_object_frame(root_pos: np.ndarray, local_rot: np.ndarray, origin, yaw: float):
-    r = _rz(yaw)
+    r = yaw_matrix(yaw)
     pos = np.asarray(root_pos, np.float64) @ r.T + np.asarray(origin, np.float64)
     rot = np.array(local_rot, np.float64)
     rot[..., 0, :, :] = r @ rot[..., 0, :, :]
@@ -434,7 +424,7 @@ class NearestNeighbour:
         f = N_SEED - 1
         idx = np.arange(f, f + STEP + 1)  # frame f is the alignment frame, not played
         dh = float(_yaw(cur_rot[0]) - _yaw(self.local_rot[w, f, 0]))
-        rz = _rz(dh)
+        rz = yaw_matrix(dh)
         rel = self.root_pos[w, idx, :2] - self.root_pos[w, f, :2]
         xy = rel @ rz[:2, :2].T + cur_pos[:2]
         z = self.root_pos[w, idx, 2]
@@ -476,9 +466,7 @@ class NearestNeighbour:
 
 
 def _result_dict(res) -> dict:
-    return {"root_pos": res.root_pos, "local_rot": res.local_rot, "contacts": res.contacts,
-            "goal_index": res.goal_index, "texts": list(res.texts), "reached": list(res.reached),
-            "n_seed": res.n_seed}
+    return {**result_dict(res), "texts": list(res.texts)}  # the texts say which frames hold which phase
 
 
 def run_window_case(case: InteractionCase, pipe, seeds: Sequence[int], nn: NearestNeighbour | None,

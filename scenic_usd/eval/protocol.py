@@ -134,7 +134,8 @@ class Method:
         return [self.run(case, s) for s in seeds]
 
 
-def _result_dict(res) -> dict:
+def result_dict(res) -> dict:
+    """A ``GenerationResult`` as the arrays the metrics score."""
     return {"root_pos": res.root_pos, "local_rot": res.local_rot, "contacts": res.contacts,
             "goal_index": res.goal_index, "reached": list(res.reached), "n_seed": res.n_seed}
 
@@ -159,10 +160,10 @@ def rollout_method(name: str, rollout, deterministic: bool = False, batched=None
                     seed_motion=case.seed_motion, max_segments=case.max_segments)
 
     def run(case: Case, seed: int) -> dict:
-        return _result_dict(rollout(case.goals, seed=seed, **kwargs(case)))
+        return result_dict(rollout(case.goals, seed=seed, **kwargs(case)))
 
     def run_many(case: Case, seeds: list[int]) -> list[dict]:
-        return [_result_dict(r) for r in batched(case.goals, seeds=list(seeds), **kwargs(case))]
+        return [result_dict(r) for r in batched(case.goals, seeds=list(seeds), **kwargs(case))]
 
     return Method(name, run, deterministic, run_many=run_many if batched is not None else None)
 

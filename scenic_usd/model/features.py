@@ -73,6 +73,11 @@ class Frame:
     def __getitem__(self, idx) -> "Frame":
         return Frame(self.origin[idx], self.heading[idx])
 
+    @classmethod
+    def cat(cls, frames) -> "Frame":
+        """Frames of several windows as one batch (along the first axis)."""
+        return cls(torch.cat([f.origin for f in frames]), torch.cat([f.heading for f in frames]))
+
     # -- points and directions
     def points_to_local(self, p: torch.Tensor) -> torch.Tensor:
         """World (..., M, 3) -> frame coordinates; the frame broadcasts over M."""

@@ -30,6 +30,7 @@ Numeric only: the stage side (the target prim's triangles) is ``stage.objects``.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,31 +102,31 @@ class InteractionTarget:
                        basis: np.ndarray | None = None, target: str = "") -> "InteractionTarget":
         """From the object's world triangles (T, 3, 3); ``name`` (the goal) and ``target`` (its
         prim) are what errors name."""
-        from scenic_usd.scene.objects import ObjectSDF, find_seat
+        from scenic_usd.scene.objects import find_seat
 
         seat = find_seat(triangles, action, name, heading_deg=heading_deg, from_xy=from_xy, floor_z=floor_z,
                          target=target)
-        local = seat.to_local(np.asarray(triangles, np.float64).reshape(-1, 3)).reshape(-1, 3, 3)
-        shape = object_shape(local, basis if basis is not None else basis_points())
-        default = "sofa" if action == "lie" else "chair"
-        return cls(action, seat, shape, ObjectSDF.from_triangles(local), label or default)
+        return cls.at_seat(triangles, seat, label, basis)
 
     @classmethod
     def from_frame(cls, triangles: np.ndarray, action: str, origin, yaw: float, top: float, half,
                    label: str = "", basis: np.ndarray | None = None) -> "InteractionTarget":
         """With the object frame known (a dataset window's fitted boxes: ``data.objects.interaction_frame``)
         instead of found from the geometry; ``top`` and ``half`` describe its seat (or lying) surface."""
-        from scenic_usd.scene.objects import APPROACH_GAP_M, ObjectSDF, Seat
+        from scenic_usd.scene.objects import Seat
 
-        origin = tuple(float(v) for v in origin)
-        ahead = float(half[0]) + APPROACH_GAP_M
-        approach = (origin[0] + ahead * math.cos(yaw), origin[1] + ahead * math.sin(yaw))
-        seat = Seat(action, origin, float(yaw), float(top), (float(half[0]), float(half[1])), approach,
-                    float(yaw) + math.pi)
+        seat = Seat(action, tuple(float(v) for v in origin), float(yaw), float(top), (float(half[0]), float(half[1])))
+        return cls.at_seat(triangles, seat, label, basis)
+
+    @classmethod
+    def at_seat(cls, triangles: np.ndarray, seat, label: str = "", basis: np.ndarray | None = None) -> "InteractionTarget":
+        """The object's world triangles seen from ``seat``'s frame: its shape features and SDF."""
+        from scenic_usd.scene.objects import ObjectSDF
+
         local = seat.to_local(np.asarray(triangles, np.float64).reshape(-1, 3)).reshape(-1, 3, 3)
         shape = object_shape(local, basis if basis is not None else basis_points())
-        default = "sofa" if action == "lie" else "chair"
-        return cls(action, seat, shape, ObjectSDF.from_triangles(local), label or default)
+        default = "sofa" if seat.action == "lie" else "chair"
+        return cls(seat.action, seat, shape, ObjectSDF.from_triangles(local), label or default)
 
     def frame(self, device=None) -> Frame:
         origin, yaw = self.seat.frame()
@@ -221,8 +222,8 @@ def stack_interaction(segs: list[InteractionSegment]) -> InteractionSegment:
     if len(segs) == 1:
         return segs[0]
     cat = lambda name: torch.cat([getattr(s, name) for s in segs])  # noqa: E731
-    frame = Frame(torch.cat([s.frame.origin for s in segs]), torch.cat([s.frame.heading for s in segs]))
-    return InteractionSegment(segs[0].target, segs[0].phase, frame, HeightPatch.cat([s.patch for s in segs]),
+    return InteractionSegment(segs[0].target, segs[0].phase, Frame.cat([s.frame for s in segs]),
+                              HeightPatch.cat([s.patch for s in segs]),
                               cat("seed_x"), cat("text"), cat("obj"), segs[0].text_name, parts=list(segs))
 
 
@@ -230,8 +231,6 @@ class InteractionModel:
     """The interaction denoiser with its bundle, runtime and text space; the rollout's steps for it."""
 
     def __init__(self, model: Denoiser, bundle: ModelBundle, device="cpu", runtime: str | None = None):
-        import os
-
         from scenic_usd.model.runtime import make_runtime
 
         if not bundle.config.is_interaction:
@@ -311,12 +310,12 @@ class InteractionModel:
 
         def collision(x):  # the paper's collision objective, per window (B,), over the future frames
             _, pts, *_ = self.decode_world(x, seg.frame, local=True)
-            return object_penetration(pts[:, k:], sdf) * (OBJECT_WEIGHT[seg.target.action] / gcfg.goal_weight)
+            return OBJECT_WEIGHT[seg.target.action] * object_penetration(pts[:, k:], sdf)
 
         dec = lambda x: self.decode_world(x, seg.frame)[:3]  # noqa: E731
         labels = None if contact_fn is None else (lambda joints, con: contact_fn(joints, con, seg.patch))
         return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
-                        smooth_dims=N_JOINTS * 6 + 3, goal_fn=collision, contact_fn=labels)
+                        smooth_dims=N_JOINTS * 6 + 3, contact_fn=labels, extra_fn=collision)
 
     def new_frames(self, seg: InteractionSegment, x0: torch.Tensor):
         """The segment's new frames in the world: root (M, 3), rot6d (M, 22, 6), contacts (M, 4), joints (M, 22, 3)."""

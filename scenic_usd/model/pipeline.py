@@ -227,7 +227,7 @@ def stack_segments(segs: Sequence[Segment]) -> Segment:
     if len(segs) == 1:
         return segs[0]
     cat = lambda name: torch.cat([getattr(s, name) for s in segs])  # noqa: E731
-    frame = Frame(torch.cat([s.frame.origin for s in segs]), torch.cat([s.frame.heading for s in segs]))
+    frame = Frame.cat([s.frame for s in segs])
     patch = HeightPatch.cat([s.patch for s in segs])
     goal_vec = None if segs[0].goal_vec is None else cat("goal_vec")
     path = [torch.cat([s.path[0] for s in segs]), torch.cat([s.path[1] for s in segs])]

@@ -82,9 +82,8 @@ class Seat:
 
     ``origin`` (x, y, z_floor) and ``yaw`` (radians, CCW from +X: the front) make the object
     frame; ``top`` is the surface height above the floor, ``half`` (hx, hy) the half extents of
-    its footprint in that frame (x along the front); ``approach`` is the floor point
-    ``APPROACH_GAP_M`` in front of the front edge where a walker stops, turning to
-    ``approach_heading`` (facing the seat, yaw + pi).
+    its footprint in that frame (x along the front). The approach point and heading follow from
+    those (properties), so a seat moved or built from a known frame keeps them consistent.
     """
 
     action: str
@@ -92,8 +91,17 @@ class Seat:
     yaw: float
     top: float
     half: tuple[float, float]
-    approach: tuple[float, float]
-    approach_heading: float
+
+    @property
+    def approach(self) -> tuple[float, float]:
+        """The floor point ``APPROACH_GAP_M`` in front of the front edge, where a walker stops."""
+        ahead = self.half[0] + APPROACH_GAP_M
+        return (self.origin[0] + ahead * math.cos(self.yaw), self.origin[1] + ahead * math.sin(self.yaw))
+
+    @property
+    def approach_heading(self) -> float:
+        """Facing the seat from the approach point (yaw + pi)."""
+        return wrap_angle(self.yaw + math.pi)
 
     def frame(self) -> tuple[np.ndarray, float]:
         return np.asarray(self.origin, dtype=np.float64), float(self.yaw)
@@ -401,10 +409,8 @@ def find_seat(triangles, action: str, name: str, heading_deg: float | None = Non
     # Half extents of the footprint in the object frame (exact when the yaw follows a side).
     c, s = math.cos(yaw - angle), math.sin(yaw - angle)
     hx, hy = abs(half[0] * c) + abs(half[1] * s), abs(half[0] * s) + abs(half[1] * c)
-    approach = centre + front * (hx + APPROACH_GAP_M)
     return Seat(action=action, origin=(float(centre[0]), float(centre[1]), floor), yaw=yaw, top=top,
-                half=(float(hx), float(hy)), approach=(float(approach[0]), float(approach[1])),
-                approach_heading=wrap_angle(yaw + math.pi))
+                half=(float(hx), float(hy)))
 
 
 # ---------------------------------------------------------------------------------- the SDF

@@ -141,15 +141,18 @@ class InteractionWindows(MotionWindows):
 
     @classmethod
     def of(cls, data: MotionWindows, max_windows: int | None = None) -> "InteractionWindows":
-        from scenic_usd.data.objects import INTERACTION_KINDS, box_triangles, interaction_frame, transform_boxes, \
-            unpack_boxes
+        from scenic_usd.data.objects import BOX_KINDS, INTERACTION_KINDS, box_triangles, interaction_frame, \
+            transform_boxes, unpack_boxes
         from scenic_usd.model.objects import object_shape
         from scenic_usd.model.scene import HeightPatch
 
+        kinds = [BOX_KINDS.index(k) for k in sorted(INTERACTION_KINDS)]
+        # only these windows have an object: unpacking every window's boxes would dominate the load
+        candidates = np.flatnonzero(np.isin(np.round(data.boxes[..., 7]), kinds).any(1)) if data.boxes.size else []
         keep, frames, shape_ids, shapes, index = [], [], [], [], {}
-        for w in range(len(data)):
+        for w in candidates:
             boxes = [b for b in unpack_boxes(data.boxes[w]) if b.kind in INTERACTION_KINDS]
-            f = interaction_frame(boxes, data.root_pos[w, :, :2]) if boxes else None
+            f = interaction_frame(boxes, data.root_pos[w, :, :2])
             if f is None:
                 continue
             patch = HeightPatch(torch.from_numpy(data.patch[w:w + 1].astype(np.float32)),
