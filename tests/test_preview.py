@@ -96,13 +96,13 @@ def test_sample_is_selected_without_touching_the_file(shot):
 
 
 def test_huge_meshes_are_decimated():
-    from scenic_usd.preview.scene import SceneMesh, _limit_scene
+    from scenic_usd.preview.scene import SceneMesh, limit_scene
 
     import pyvista as pv
 
     plane = pv.Plane(i_resolution=60, j_resolution=60).triangulate()
     m = SceneMesh("m", np.asarray(plane.points, np.float32), np.asarray(plane.regular_faces, np.int64))
-    note = _limit_scene([m], [], max_triangles=2000)
+    note = limit_scene([m], [], max_triangles=2000)
     assert "decimated" in note and len(m.faces) <= 2200 and len(m.faces) > 500
 
 

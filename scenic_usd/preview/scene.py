@@ -152,7 +152,7 @@ def open_with_sample(path: str | os.PathLike, sample: int | None = None) -> tupl
     """
     stage = open_stage(path)  # validates the path, the suffix and readability (InputError)
     stage.Unload(stage.GetPseudoRoot().GetPath())
-    prim = _variant_prim(stage)
+    prim = motion_variant_prim(stage)
     names: list[str] = []
     selected = None
     if prim is not None:
@@ -172,7 +172,7 @@ def open_with_sample(path: str | os.PathLike, sample: int | None = None) -> tupl
     return stage, selected, names
 
 
-def _variant_prim(stage: Usd.Stage) -> Usd.Prim | None:
+def motion_variant_prim(stage: Usd.Stage) -> Usd.Prim | None:
     prim = character_prim(stage)
     candidates = [prim] if prim is not None else []
     candidates += [p for p in stage.Traverse() if p.HasVariantSets()]
@@ -189,7 +189,7 @@ def load_preview(path: str | os.PathLike, sample: int | None = None,
     stage, selected, names = open_with_sample(path, sample)
     frame = StageFrame.of(stage)
     meshes, clouds = read_scene(stage, frame, semantic_colors)
-    decimated = _limit_scene(meshes, clouds, max_triangles)
+    decimated = limit_scene(meshes, clouds, max_triangles)
     goals = read_goals(stage)
     start = read_character(stage)
     motion = read_motion(stage, frame)
@@ -238,7 +238,7 @@ def read_scene(stage: Usd.Stage, frame: StageFrame,
         world = np.array(cache.GetLocalToWorldTransform(p), dtype=np.float64)
         pts = np.asarray(pts, dtype=np.float64) @ world[:3, :3] + world[3, :3]
         pts = frame.to_internal(pts).astype(np.float32)
-        colors, interp = _display_color(UsdGeom.Gprim(p))
+        colors, interp = display_color(UsdGeom.Gprim(p))
         name = str(p.GetPath())
         if p.IsA(UsdGeom.Mesh):
             mesh = UsdGeom.Mesh(p)
@@ -264,7 +264,7 @@ def read_scene(stage: Usd.Stage, frame: StageFrame,
     return meshes, clouds
 
 
-def _display_color(gprim: UsdGeom.Gprim) -> tuple[np.ndarray | None, str]:
+def display_color(gprim: UsdGeom.Gprim) -> tuple[np.ndarray | None, str]:
     primvar = gprim.GetDisplayColorPrimvar()
     if not primvar or not primvar.HasValue():
         return None, ""
@@ -371,7 +371,7 @@ def _submesh(m: SceneMesh, tris: np.ndarray, label: str | None) -> SceneMesh:
     return sub
 
 
-def _limit_scene(meshes: list[SceneMesh], clouds: list[SceneCloud], max_triangles: int) -> str:
+def limit_scene(meshes: list[SceneMesh], clouds: list[SceneCloud], max_triangles: int) -> str:
     """Decimate meshes and thin clouds that would make the preview slow. Returns a note."""
     notes = []
     total = sum(len(m.faces) for m in meshes)
@@ -433,34 +433,45 @@ class _BodyPoser:
         return (p @ self._m[:3, :3] + self._m[3, :3]).astype(np.float32)
 
 
-def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
-    """The first SkelRoot under the character (else anywhere) with an animated skeleton."""
+@dataclass
+class AnimatedSkeleton:
+    """The character's animated UsdSkel skeleton, as ``read_motion`` and the glTF export read it.
+    The queries are valid while ``cache`` (and the stage) live."""
+
+    root: Usd.Prim  # the SkelRoot
+    cache: UsdSkel.Cache
+    query: UsdSkel.SkeletonQuery
+    skinning: UsdSkel.SkinningQuery | None  # the first skinned Mesh bound to it, None: a bare skeleton
+
+
+def animated_skeleton(stage: Usd.Stage) -> AnimatedSkeleton | None:
+    """The first visible SkelRoot under the character (else anywhere) with an animated skeleton."""
     root = _find_skel_root(stage)
     if root is None:
         return None
-    where = str(root.GetPath())
     cache = UsdSkel.Cache()
     skel_root = UsdSkel.Root(root)
     cache.Populate(skel_root, Usd.TraverseInstanceProxies())
-    bindings = cache.ComputeSkelBindings(skel_root, Usd.TraverseInstanceProxies())
-    skel_query = None
-    skinning = None
-    for b in bindings:
+    for b in cache.ComputeSkelBindings(skel_root, Usd.TraverseInstanceProxies()):
         q = cache.GetSkelQuery(b.GetSkeleton())
         if q and q.GetAnimQuery():
-            skel_query = q
             targets = [s for s in b.GetSkinningTargets() if s.GetPrim().IsA(UsdGeom.Mesh)]
-            skinning = targets[0] if targets else None
-            break
-    if skel_query is None:
-        for p in Usd.PrimRange(root):
-            if p.IsA(UsdSkel.Skeleton):
-                q = cache.GetSkelQuery(UsdSkel.Skeleton(p))
-                if q and q.GetAnimQuery():
-                    skel_query = q
-                    break
-    if skel_query is None:
+            return AnimatedSkeleton(root, cache, q, targets[0] if targets else None)
+    for p in Usd.PrimRange(root):
+        if p.IsA(UsdSkel.Skeleton):
+            q = cache.GetSkelQuery(UsdSkel.Skeleton(p))
+            if q and q.GetAnimQuery():
+                return AnimatedSkeleton(root, cache, q, None)
+    return None
+
+
+def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
+    """The posed character of ``animated_skeleton``, None when the stage has none."""
+    found = animated_skeleton(stage)
+    if found is None:
         return None
+    root, cache, skel_query, skinning = found.root, found.cache, found.query, found.skinning
+    where = str(root.GetPath())
     anim = skel_query.GetAnimQuery()
     times = anim.GetJointTransformTimeSamples()
     if not times:
@@ -477,7 +488,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
     to_world = np.array(xf.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
     m = to_world @ frame.matrix  # row vectors: skel space -> world -> internal
 
-    pelvis, forward = _rig_pelvis(skel_query, names, parents, m)
+    pelvis, forward = rig_pelvis(skel_query, names, parents, m)
     joints = np.empty((len(frames), len(order), 3))
     facing = np.empty(len(frames))
     for i, t in enumerate(frames):
@@ -514,7 +525,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
         if len(rest) and len(counts) and counts.sum() == len(indices) and indices.max() < len(rest):
             faces = triangulate(counts, indices).astype(np.int64)
             poser = _BodyPoser((stage, cache), skinning, skel_query, rest, to_world, frame)
-            colors, _ = _display_color(UsdGeom.Gprim(mesh.GetPrim()))
+            colors, _ = display_color(UsdGeom.Gprim(mesh.GetPrim()))
             if colors is not None:
                 color = tuple(float(v) for v in colors.mean(0))
     return MotionTrack(frames=frames, joint_names=names, parents=parents, joints=joints, facing=facing,
@@ -522,7 +533,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
                        body_color=color, pelvis_index=pelvis, _poser=poser)
 
 
-def _rig_pelvis(skel_query, names: list[str], parents: np.ndarray, m: np.ndarray) -> tuple[int, np.ndarray]:
+def rig_pelvis(skel_query, names: list[str], parents: np.ndarray, m: np.ndarray) -> tuple[int, np.ndarray]:
     """(pelvis joint, its rest facing in its own frame, a row vector). SMPL's pelvis is the root
     and faces its +X; any other skeleton (a rig from ``scenic-usd retarget``) is read by its rest
     pose (``rig.joint_map.structural_map``): the pelvis where the legs meet, facing left x up
