@@ -28,10 +28,11 @@ def _register_commands() -> None:
     from scenic_usd.cli import batch
     from scenic_usd.cli import export as export_cli
     from scenic_usd.cli import retarget as retarget_cli
+    from scenic_usd.cli import view as view_cli
 
     for command in (stage.inspect_cmd, stage.validate_cmd, goals.goals, convert.convert, dataset.dataset,
                     train.train_cmd, generate.generate_cmd, retarget_cli.retarget_cmd, export_cli.export_cmd,
-                    preview.preview,
+                    view_cli.view_cmd, preview.preview,
                     eval_cli.eval_cmd, eval_cli.train_recogniser_cmd, batch.batch):
         cli.add_command(command)
 
