@@ -41,6 +41,16 @@ def cli():
     return run
 
 
+@pytest.fixture(scope="session")
+def demo_shot(tmp_path_factory):
+    """``samples/stairs.usda`` with two synthetic 24-frame walks composed as motion samples by
+    the real writer (``preview.demo``): a shot made in a second. Tests only read it."""
+    from scenic_usd.preview.demo import make_demo_stage
+
+    folder = tmp_path_factory.mktemp("demo_shot")
+    return make_demo_stage(SAMPLES / "stairs.usda", folder / "stairs_shot.usda", num_frames=24, num_samples=2)
+
+
 @pytest.fixture
 def simple_stage(tmp_path):
     """A contract stage with one goal and a character, saved to disk."""

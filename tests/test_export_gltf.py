@@ -230,16 +230,9 @@ def test_one_sample_and_the_json_form(shot, tmp_path):
     assert json.loads((tmp_path / "take.gltf").read_text())["asset"]["version"] == "2.0"
 
 
-def test_bad_input_gets_one_line_and_writes_nothing(shot, tmp_path):
-    from click.testing import CliRunner
-
-    from scenic_usd.cli.export import export_cmd
-    from scenic_usd.cli.group import ScenicGroup
-
-    group = ScenicGroup(commands={"export": export_cmd})
-
+def test_bad_input_gets_one_line_and_writes_nothing(shot, tmp_path, cli):
     def run(*args):
-        return CliRunner().invoke(group, ["export", *[str(a) for a in args]])
+        return cli("export", *args)
 
     cases = [
         (SAMPLES / "stairs.usda", tmp_path / "a.glb", [], "no generated motion"),

@@ -20,11 +20,8 @@ W, H = 160, 120
 
 
 @pytest.fixture(scope="module")
-def shot(tmp_path_factory):
-    from scenic_usd.preview.demo import make_demo_stage
-
-    folder = tmp_path_factory.mktemp("shot")
-    return make_demo_stage(SAMPLES / "stairs.usda", folder / "stairs_shot.usda", num_frames=24, num_samples=2)
+def shot(demo_shot):
+    return demo_shot
 
 
 @pytest.fixture(scope="module")
@@ -35,18 +32,9 @@ def data(shot):
 
 
 @pytest.fixture
-def run():
-    from click.testing import CliRunner
-
-    from scenic_usd.cli.main import ScenicGroup
-    from scenic_usd.cli.preview import preview
-
-    group = ScenicGroup(commands={"preview": preview})  # as the lead registers it in cli.main
-
-    def invoke(*args):
-        return CliRunner().invoke(group, ["preview", *[str(a) for a in args]], catch_exceptions=False)
-
-    return invoke
+def run(cli):
+    """``scenic-usd preview ...`` in-process, through the real command group."""
+    return lambda *args: cli("preview", *args)
 
 
 def _digest(path: Path) -> str:

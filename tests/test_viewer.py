@@ -129,11 +129,8 @@ def tiny_glb(frames: int = 31, fps: float = 30.0) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def shot(tmp_path_factory):
-    from scenic_usd.preview.demo import make_demo_stage
-
-    folder = tmp_path_factory.mktemp("shot")
-    return make_demo_stage(SAMPLES / "stairs.usda", folder / "stairs_shot.usda", num_frames=24, num_samples=2)
+def shot(demo_shot):
+    return demo_shot
 
 
 @pytest.fixture(scope="module")
@@ -151,18 +148,9 @@ def tiny_page(tmp_path_factory):
 
 
 @pytest.fixture
-def run():
-    from click.testing import CliRunner
-
-    from scenic_usd.cli.group import ScenicGroup
-    from scenic_usd.cli.view import view_cmd
-
-    group = ScenicGroup(commands={"view": view_cmd})  # as the lead registers it in cli.main
-
-    def invoke(*args):
-        return CliRunner().invoke(group, ["view", *[str(a) for a in args]], catch_exceptions=False)
-
-    return invoke
+def run(cli):
+    """``scenic-usd view ...`` in-process, through the real command group."""
+    return lambda *args: cli("view", *args)
 
 
 @pytest.fixture(scope="module")

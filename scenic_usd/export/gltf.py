@@ -28,7 +28,6 @@ Nothing is written half: the file is assembled in memory and renamed into place.
 from __future__ import annotations
 
 import base64
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
