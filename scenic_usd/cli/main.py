@@ -26,6 +26,7 @@ def cli():
 def _register_commands() -> None:
     from scenic_usd.cli import convert, dataset, eval as eval_cli, generate, goals, preview, stage, train
     from scenic_usd.cli import batch
+    from scenic_usd.cli import blender as blender_cli
     from scenic_usd.cli import export as export_cli
     from scenic_usd.cli import retarget as retarget_cli
     from scenic_usd.cli import view as view_cli
@@ -33,7 +34,7 @@ def _register_commands() -> None:
     for command in (stage.inspect_cmd, stage.validate_cmd, goals.goals, convert.convert, dataset.dataset,
                     train.train_cmd, generate.generate_cmd, retarget_cli.retarget_cmd, export_cli.export_cmd,
                     view_cli.view_cmd, preview.preview,
-                    eval_cli.eval_cmd, eval_cli.train_recogniser_cmd, batch.batch):
+                    eval_cli.eval_cmd, eval_cli.train_recogniser_cmd, batch.batch, blender_cli.blender_group):
         cli.add_command(command)
 
 
