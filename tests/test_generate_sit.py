@@ -136,8 +136,9 @@ def test_the_sit_goal_succeeds_over_three_seeds(shot):
         assert s.reached[0]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15, open: interaction model v1 lies down on 1 of 3 seeds here; "
-                                       "the others recline with the head 30-38 cm above the seat (the bar: 25 cm)")
+@pytest.mark.xfail(strict=True, reason="issue 15, open: interaction model v1 lies down on none of 3 seeds here "
+                                       "(1 of 3 with the navigation model's light smoothing): it sits on the sofa, "
+                                       "pelvis 3 cm above the seat, head 34-40 cm above it (the bar: 25 cm)")
 def test_the_lie_goal_succeeds_over_three_seeds(shot):
     from scenic_usd.eval.interaction import body_points
     from scenic_usd.model.interaction import lying_frames, settled

@@ -20,7 +20,10 @@ the object's frame (origin on the floor under the seat's centre, +x its front).
    evaluation's success.
 3. **Guidance** on each segment's final x0: the floor's physics and smoothness terms of the
    navigation model and the paper's collision term, the mean squared penetration of the body
-   proxy's points into the object's SDF (``object_penetration``), weighted ``OBJECT_WEIGHT``.
+   proxy's points into the object's SDF (``object_penetration``), weighted ``OBJECT_WEIGHT``;
+   the Whittaker smoothing around it is much stronger than the navigation model's
+   (``GuidanceConfig.interaction_smooth_lambda``): without it the seated and lying holds
+   fidget, which the recogniser reads as walking.
 
 Texts are the dataset's phrasings of the SAMP phases (``data.interaction.PHASE_TEXTS``, the
 first of each, with the object's class name), so the model sees what it was trained on.
@@ -305,6 +308,9 @@ class InteractionModel:
 
         if not gcfg.enabled:
             return x0
+        from dataclasses import replace
+
+        gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda)  # this model's own (GuidanceConfig)
         k = self.cfg.n_seed
         sdf = seg.target.sdf.to(x0.device)
 
