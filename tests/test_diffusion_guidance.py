@@ -137,3 +137,23 @@ def test_a_foot_the_labels_call_free_is_not_pulled_to_the_ground():
     drop = lambda out: float((x0[0, N_SEED:, 134] - out[0, N_SEED:, 134]).mean())  # noqa: E731 - root z
     assert drop(raw) > 0.10  # pulled almost all the way down (13.9 cm)
     assert abs(drop(clean)) < 0.02  # 1.2 cm: the smoothness term at the junction with the seed
+
+
+def test_sit_and_lie_segments_are_smoothed_with_their_own_lambda(monkeypatch):
+    """The interaction model's segments get ``interaction_smooth_lambda`` (its still holds
+    fidget under the navigation model's light smoothing: see GuidanceConfig), the navigation
+    model's keep ``smooth_lambda``."""
+    from types import SimpleNamespace
+
+    import scenic_usd.diffusion.guidance as G
+    from scenic_usd.model.interaction import InteractionModel
+
+    seen = []
+    monkeypatch.setattr(G, "guide_x0", lambda x0, dec, height, feet, cfg, **kw: seen.append(cfg) or x0)
+    me = SimpleNamespace(cfg=SimpleNamespace(n_seed=10))
+    seg = SimpleNamespace(target=SimpleNamespace(sdf=torch.zeros(1), action="sit"), patch=SimpleNamespace(sample=None),
+                          frame=None)
+    cfg = G.GuidanceConfig()
+    InteractionModel.guide(me, seg, torch.zeros(1, 40, 139), cfg)
+    assert seen[0].smooth_lambda == cfg.interaction_smooth_lambda == 400.0
+    assert cfg.smooth_lambda == 3.0  # the caller's config is not changed
