@@ -220,6 +220,40 @@ def test_scene_nodes_carry_their_usd_path_and_class(glb):
         assert doc.nodes[c].name == (extras["semanticClass"] or extras["usdPath"].rsplit("/", 1)[-1])
 
 
+@pytest.fixture(scope="module")
+def rig_shot(shot, tmp_path_factory):
+    """The shot retargeted onto a Mixamo-named A-pose rig built in code (Y up, centimetres, 20 %
+    longer legs: ``fixtures_rigs``), which the retargeted shot references in metres, Z up."""
+    from fixtures_rigs import mixamo_rig
+
+    from scenic_usd.retarget import retarget
+
+    folder = tmp_path_factory.mktemp("rig")
+    out = folder / "shot_rig.usda"
+    retarget(shot, mixamo_rig(folder / "mixamo.usda"), out)
+    return out
+
+
+def test_a_retargeted_rig_exports_with_its_own_joints_and_units(rig_shot, tmp_path):
+    """The visible character is the rig (the SMPL proxy is hidden): its joints, named as the rig
+    names them, through the rig's centimetre, Y-up transform, within 1 mm of UsdSkel's."""
+    from scenic_usd.export.gltf import export_gltf
+
+    export_gltf(rig_shot, tmp_path / "rig.glb")
+    doc = gl.GLTF2().load(str(tmp_path / "rig.glb"))
+    blob = doc.binary_blob()
+    joints = doc.skins[0].joints
+    names = [doc.nodes[j].name for j in joints]
+    assert len(joints) != 22 and all(n.startswith("mixamorig_") for n in names)
+    assert doc.nodes[doc.asset.extras["followNode"]].name == "mixamorig_Hips"
+    for sample in (0, 1):
+        track = _usd_track(rig_shot, sample)
+        for i in (0, track.num_frames - 1):
+            world = world_matrices(doc, blob, sample, (track.frames[i] - doc.asset.extras["startFrame"]) / 30.0)
+            got = np.array([world[j][:3, 3] for j in joints])
+            assert np.abs(got - track.joints[i] @ TO_GLTF).max() < 1e-3, (sample, i)
+
+
 def test_one_sample_and_the_json_form(shot, tmp_path):
     from scenic_usd.export.gltf import export_gltf
 

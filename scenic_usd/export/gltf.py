@@ -90,10 +90,18 @@ class _Skin:
     bind_world: np.ndarray  # (J, 4, 4) row-vector joint bind transforms in glTF's world
     rest_local: np.ndarray  # (J, 4, 4) row-vector rest transforms (the nodes' default pose)
     pelvis: int  # the joint a camera follows (SMPL's root; a retargeted rig's hips)
-    points: np.ndarray | None  # (V, 3) body at bind pose, glTF world; None: a bare skeleton
-    faces: np.ndarray | None
-    joints: np.ndarray | None  # (V, K) skeleton joint index per influence, K a multiple of 4
-    weights: np.ndarray | None  # (V, K) summing to 1
+    bodies: list["_Body"] = field(default_factory=list)  # the skinned meshes; none: a bare skeleton
+
+
+@dataclass
+class _Body:
+    """One skinned mesh at the bind pose, in glTF's world."""
+
+    name: str
+    points: np.ndarray  # (V, 3)
+    faces: np.ndarray  # (F, 3)
+    joints: np.ndarray  # (V, K) skeleton joint index per influence, K a multiple of 4
+    weights: np.ndarray  # (V, K) summing to 1
     color: tuple[float, float, float] = (0.35, 0.55, 0.85)
 
 
@@ -130,13 +138,11 @@ def _read_skin(found, frame: StageFrame, where: str) -> _Skin:
     rest_local = _rows(q.ComputeJointLocalTransforms(Usd.TimeCode.Default(), True))
     names = [p.split("/")[-1] for p in order]
     pelvis, _ = rig_pelvis(q, names, parents, skel_world @ frame.matrix)
-    skin = _Skin(order, names, parents, to_gltf, bind_world, rest_local, pelvis, None, None, None, None)
-    if found.skinning is not None:
-        _read_body(skin, found.skinning, order, where)
-    return skin
+    bodies = [_read_body(to_gltf, m, order) for m in found.meshes]
+    return _Skin(order, names, parents, to_gltf, bind_world, rest_local, pelvis, bodies)
 
 
-def _read_body(skin: _Skin, skinning: UsdSkel.SkinningQuery, order: list[str], where: str) -> None:
+def _read_body(to_gltf: np.ndarray, skinning: UsdSkel.SkinningQuery, order: list[str]) -> _Body:
     prim = skinning.GetPrim()
     mesh = UsdGeom.Mesh(prim)
     rest = np.asarray(mesh.GetPointsAttr().Get() or [], np.float64)
@@ -162,7 +168,7 @@ def _read_body(skin: _Skin, skinning: UsdSkel.SkinningQuery, order: list[str], w
             raise InputError(str(prim.GetPath()), f"skinned to joints the skeleton lacks: {', '.join(missing[:3])}")
         idx = np.array([lookup[str(j)] for j in mesh_order], np.int64)[idx]
     geom_bind = _rows(skinning.GetGeomBindTransform())
-    pts = np.c_[rest, np.ones(len(rest))] @ geom_bind @ skin.to_gltf
+    pts = np.c_[rest, np.ones(len(rest))] @ geom_bind @ to_gltf
     # Four (or eight ...) influences per vertex, the largest first, summing to 1 in float32.
     pad = (-k) % INFLUENCES
     idx = np.pad(idx, ((0, 0), (0, pad)))
@@ -175,12 +181,11 @@ def _read_body(skin: _Skin, skinning: UsdSkel.SkinningQuery, order: list[str], w
     first = np.argmax(wts, 1)
     wts[np.arange(len(wts)), first] += np.float32(1.0) - wts.sum(1, dtype=np.float32)
     idx[wts == 0] = 0  # unused slots name joint 0 with weight 0, as the validator likes
-    skin.points = pts[:, :3]
-    skin.faces = triangulate(counts, indices).astype(np.int64)
-    skin.joints, skin.weights = idx, wts
+    body = _Body(prim.GetName(), pts[:, :3], triangulate(counts, indices).astype(np.int64), idx, wts)
     colors, _ = display_color(UsdGeom.Gprim(prim))
     if colors is not None:
-        skin.color = tuple(float(v) for v in colors.mean(0))
+        body.color = tuple(float(v) for v in colors.mean(0))
+    return body
 
 
 def _read_clip(name: str, found, where: str) -> _Clip:
@@ -406,16 +411,17 @@ def _add_character(b: _Builder, skin: _Skin, clips: list[_Clip], start: int, fps
     ibm = ibm.astype(np.float32)
     b.doc.skins.append(gl.Skin(name="character", joints=nodes, skeleton=char,
                                inverseBindMatrices=b.accessor(ibm.reshape(len(nodes), 16))))
-    if skin.points is not None:
-        attrs = gl.Attributes(POSITION=b.positions(skin.points), NORMAL=b.accessor(
-            _vertex_normals(skin.points, skin.faces), gl.ARRAY_BUFFER))
+    for i, body in enumerate(skin.bodies):  # SMPL's one body; a rig's meshes, each with the one skin
+        attrs = gl.Attributes(POSITION=b.positions(body.points), NORMAL=b.accessor(
+            _vertex_normals(body.points, body.faces), gl.ARRAY_BUFFER))
         jdtype = np.uint8 if len(nodes) < 256 else np.uint16
-        for k in range(skin.joints.shape[1] // INFLUENCES):
+        for k in range(body.joints.shape[1] // INFLUENCES):
             cols = slice(INFLUENCES * k, INFLUENCES * (k + 1))
-            setattr(attrs, f"JOINTS_{k}", b.accessor(skin.joints[:, cols].astype(jdtype), gl.ARRAY_BUFFER))
-            setattr(attrs, f"WEIGHTS_{k}", b.accessor(skin.weights[:, cols], gl.ARRAY_BUFFER))
-        prim = gl.Primitive(attributes=attrs, indices=b.indices(skin.faces), material=b.material(skin.color))
-        b.node(name="body", mesh=b.mesh("body", prim), skin=0)
+            setattr(attrs, f"JOINTS_{k}", b.accessor(body.joints[:, cols].astype(jdtype), gl.ARRAY_BUFFER))
+            setattr(attrs, f"WEIGHTS_{k}", b.accessor(body.weights[:, cols], gl.ARRAY_BUFFER))
+        prim = gl.Primitive(attributes=attrs, indices=b.indices(body.faces), material=b.material(body.color))
+        name = "body" if i == 0 else f"body_{i}"
+        b.node(name=name, mesh=b.mesh(name, prim), skin=0, extras={"usdName": body.name})
     for clip in clips:
         times = b.accessor(((clip.frames - start) / fps).astype(np.float32), minmax=True)
         samplers, channels = [], []

@@ -442,6 +442,7 @@ class AnimatedSkeleton:
     cache: UsdSkel.Cache
     query: UsdSkel.SkeletonQuery
     skinning: UsdSkel.SkinningQuery | None  # the first skinned Mesh bound to it, None: a bare skeleton
+    meshes: list = field(default_factory=list)  # every skinned Mesh bound to it (a rig may have several)
 
 
 def animated_skeleton(stage: Usd.Stage) -> AnimatedSkeleton | None:
@@ -456,7 +457,7 @@ def animated_skeleton(stage: Usd.Stage) -> AnimatedSkeleton | None:
         q = cache.GetSkelQuery(b.GetSkeleton())
         if q and q.GetAnimQuery():
             targets = [s for s in b.GetSkinningTargets() if s.GetPrim().IsA(UsdGeom.Mesh)]
-            return AnimatedSkeleton(root, cache, q, targets[0] if targets else None)
+            return AnimatedSkeleton(root, cache, q, targets[0] if targets else None, targets)
     for p in Usd.PrimRange(root):
         if p.IsA(UsdSkel.Skeleton):
             q = cache.GetSkelQuery(UsdSkel.Skeleton(p))
