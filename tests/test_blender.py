@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from scenic_usd.blender.demo import GOAL_ON_FLOOR, GOAL_ON_LANDING, build_demo_scene
 from scenic_usd.blender.install import ADDON_NAME, install
 
 # Each test is collected and skipped (not the whole module), so that this file alone passes
@@ -34,8 +35,6 @@ if HAVE_BPY:
     import addon_utils  # Blender's own module, importable once bpy is
 
 OPTIONS = dict(sampler="ddim", steps=20, seed=0)
-GOAL_ON_LANDING = (2.0, 1.5, 0.6)
-GOAL_ON_FLOOR = (-0.5, -1.0, 0.0)
 GOAL_IN_BOX = (0.5, -1.5, 0.0)
 
 
@@ -84,42 +83,9 @@ def blank(addon_dir):
     return mod
 
 
-def _box(name, lo, hi, coll):
-    bpy.ops.mesh.primitive_cube_add(size=1.0)
-    obj = bpy.context.active_object
-    obj.name = name
-    obj.location = [(a + b) / 2 for a, b in zip(lo, hi)]
-    obj.scale = [b - a for a, b in zip(lo, hi)]
-    for c in list(obj.users_collection):
-        c.objects.unlink(obj)
-    coll.objects.link(obj)
-    return obj
-
-
 def build_scene(second_goal=GOAL_ON_FLOOR, samples=1):
-    scene = bpy.context.scene
-    env = bpy.data.collections.new("Environment")
-    scene.collection.children.link(env)
-    bpy.ops.mesh.primitive_plane_add(size=8.0)
-    floor = bpy.context.active_object
-    floor.name = "Floor"
-    for c in list(floor.users_collection):
-        c.objects.unlink(floor)
-    env.objects.link(floor)
-    _box("Box", (0.0, -2.0, 0.0), (1.0, -1.0, 1.0), env)
-    step = _box("Stairs", (0.5, 0.9, 0.0), (0.8, 2.1, 0.15), env)
-    array = step.modifiers.new("steps", "ARRAY")
-    array.count = 3
-    array.relative_offset_displace = (1.0, 0.0, 1.0)
-    _box("Landing", (1.4, 0.9, 0.0), (2.6, 2.1, 0.6), env)
-    s = scene.scenic
-    s.environment = env
-    scene.cursor.location = (-1.5, 1.5, 0.0)
-    assert bpy.ops.scenic.add_start() == {"FINISHED"}
-    scene.cursor.location = GOAL_ON_LANDING
-    bpy.ops.scenic.add_goal(text="walk upstairs")
-    scene.cursor.location = second_goal
-    bpy.ops.scenic.add_goal(text="a person walks forward")
+    env = build_demo_scene(second_goal)
+    s = bpy.context.scene.scenic
     s.sampler, s.steps, s.seed, s.samples = "DDIM", OPTIONS["steps"], OPTIONS["seed"], samples
     return env
 

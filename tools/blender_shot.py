@@ -8,49 +8,14 @@ import sys
 import tempfile
 import time
 
-import addon_utils
-import bpy
+import bpy  # first: Blender's own modules (addon_utils) are importable once bpy is
+
+import addon_utils  # noqa: E402
 from mathutils import Vector
 
 
-def box(name, lo, hi, coll):
-    bpy.ops.mesh.primitive_cube_add(size=1.0)
-    o = bpy.context.active_object
-    o.name = name
-    o.location = [(a + b) / 2 for a, b in zip(lo, hi)]
-    o.scale = [b - a for a, b in zip(lo, hi)]
-    for c in list(o.users_collection):
-        c.objects.unlink(o)
-    coll.objects.link(o)
-    return o
-
-def build(goal_inside_box=False):
-    scene = bpy.context.scene
-    env = bpy.data.collections.new("Environment")
-    scene.collection.children.link(env)
-    bpy.ops.mesh.primitive_plane_add(size=8.0)
-    floor = bpy.context.active_object; floor.name = "Floor"
-    for c in list(floor.users_collection): c.objects.unlink(floor)
-    env.objects.link(floor)
-    box("Box", (0.0, -2.0, 0.0), (1.0, -1.0, 1.0), env)
-    step = box("Stairs", (0.5, 0.9, 0.0), (0.8, 2.1, 0.15), env)
-    arr = step.modifiers.new("steps", "ARRAY")
-    arr.count = 3
-    arr.relative_offset_displace = (1.0, 0.0, 1.0)
-    box("Landing", (1.4, 0.9, 0.0), (2.6, 2.1, 0.6), env)
-    s = scene.scenic
-    s.environment = env
-    scene.cursor.location = (-1.5, 1.5, 0.0)
-    bpy.ops.scenic.add_start()
-    scene.cursor.location = (2.0, 1.5, 0.6)
-    bpy.ops.scenic.add_goal(text="walk upstairs")
-    g2 = (0.5, -1.5, 0.0) if goal_inside_box else (-0.5, -1.0, 0.0)
-    scene.cursor.location = g2
-    bpy.ops.scenic.add_goal(text="a person walks forward")
-    return env
-
-
 out = os.path.abspath(sys.argv[1])
+from scenic_usd.blender.demo import build_demo_scene
 from scenic_usd.blender.install import install
 addons = tempfile.mkdtemp(prefix="scenic-usd-addons-")
 install(target=addons)
@@ -59,7 +24,7 @@ bpy.ops.wm.read_factory_settings(use_empty=True)
 addon_utils.enable("scenic_usd_blender", default_set=True)
 
 scene = bpy.context.scene
-build()  # the test's scene: floor, 1 m box, stairs to a landing, start, two goals
+build_demo_scene()  # floor, 1 m box, stairs to a landing, start, two goals
 s = scene.scenic
 s.sampler, s.seed = "DDPM", 0  # the command line's default sampler
 t = time.time()
