@@ -32,9 +32,8 @@ def export_cmd(shot_path, output, sample, max_triangles):
     """
     from tqdm import tqdm
 
-    from scenic_usd.export.gltf import check_output, export_gltf
+    from scenic_usd.export.gltf import export_gltf  # it checks the output first
 
-    check_output(output, shot_path)
     bar = None
 
     def progress(done: int, total: int) -> None:

@@ -30,9 +30,8 @@ def view_cmd(shot_path, output, sample, max_triangles, open_browser):
       scenic-usd view shot.usda -o shot.html --open
       scenic-usd view shot.usda -o take1.html --sample 1 --max-triangles 50000
     """
-    from scenic_usd.export.viewer import check_output, view
+    from scenic_usd.export.viewer import view  # it checks the shot and the output first
 
-    check_output(output)
     result = view(shot_path, output, sample=sample, max_triangles=max_triangles, open_browser=open_browser)
     for note in result.export.notes:
         click.echo(f"note: {note}", err=True)

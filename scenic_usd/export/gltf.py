@@ -47,6 +47,9 @@ from scenic_usd.preview.scene import (SceneCloud, SceneMesh, animated_skeleton, 
 from scenic_usd.stage.contract import StageFrame
 from scenic_usd.stage.goals import read_goals
 from scenic_usd.stage.motion_layers import sample_name
+from scenic_usd.stage.scene import read_texts
+from scenic_usd.stage.scene_writer import vertex_normals
+from scenic_usd.stage.skel_writer import hemisphere_continuous
 from scenic_usd.stage.summary import MOTION_VARIANT_SET
 
 # Row vectors: p_gltf = p_internal @ TO_GLTF, i.e. (x, y, z) -> (x, z, -y).
@@ -206,23 +209,10 @@ def _read_clip(name: str, found, where: str) -> _Clip:
     if not (np.isfinite(t).all() and np.isfinite(r).all() and np.isfinite(s).all()):
         raise InputError(where, f"motion sample {name} has NaN or infinite joint transforms")
     r /= np.linalg.norm(r, axis=-1, keepdims=True)
-    root = found.root
-    texts = []
-    t_attr, r_attr = root.GetAttribute("scenic:text:texts"), root.GetAttribute("scenic:text:frameRanges")
-    if t_attr and r_attr and t_attr.Get() is not None and r_attr.Get() is not None:
-        texts = [{"text": str(x), "startFrame": int(a[0]), "endFrame": int(a[1])}
-                 for x, a in zip(t_attr.Get(), r_attr.Get())]
-    return _Clip(name, frames, t, _hemisphere(r), s, texts)
-
-
-def _hemisphere(q: np.ndarray) -> np.ndarray:
-    """Flip quaternions (T, J, 4) onto the hemisphere of the frame before, so glTF's linear
-    interpolation (slerp in engines) never takes the long way between two frames."""
-    q = q.copy()
-    for i in range(1, len(q)):
-        flip = np.sum(q[i] * q[i - 1], -1) < 0
-        q[i, flip] *= -1
-    return q
+    texts = [{"text": x["text"], "startFrame": x["frames"][0], "endFrame": x["frames"][1]}
+             for x in read_texts(found.root)]
+    # each joint on one hemisphere over time: engines interpolate between neighbouring keys
+    return _Clip(name, frames, t, hemisphere_continuous(r).astype(np.float32), s, texts)
 
 
 def _select(stage: Usd.Stage, prim: Usd.Prim | None, name: str) -> None:
@@ -317,18 +307,6 @@ def _gltf(points: np.ndarray) -> np.ndarray:
     return np.asarray(points, np.float64) @ TO_GLTF
 
 
-def _vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals, unit length (an isolated vertex gets +Y)."""
-    tri = points[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(length > 1e-12, n / np.maximum(length, 1e-12), [0.0, 1.0, 0.0])
-    return n.astype(np.float32)
-
-
 def _add_scene(b: _Builder, meshes: list[SceneMesh], clouds: list[SceneCloud]) -> int:
     group = b.node(name="scene")
     for m in meshes:
@@ -412,8 +390,8 @@ def _add_character(b: _Builder, skin: _Skin, clips: list[_Clip], start: int, fps
     b.doc.skins.append(gl.Skin(name="character", joints=nodes, skeleton=char,
                                inverseBindMatrices=b.accessor(ibm.reshape(len(nodes), 16))))
     for i, body in enumerate(skin.bodies):  # SMPL's one body; a rig's meshes, each with the one skin
-        attrs = gl.Attributes(POSITION=b.positions(body.points), NORMAL=b.accessor(
-            _vertex_normals(body.points, body.faces), gl.ARRAY_BUFFER))
+        normals = vertex_normals(body.points, np.full(len(body.faces), 3), body.faces.reshape(-1))
+        attrs = gl.Attributes(POSITION=b.positions(body.points), NORMAL=b.accessor(normals, gl.ARRAY_BUFFER))
         jdtype = np.uint8 if len(nodes) < 256 else np.uint16
         for k in range(body.joints.shape[1] // INFLUENCES):
             cols = slice(INFLUENCES * k, INFLUENCES * (k + 1))

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -308,8 +308,6 @@ class InteractionModel:
 
         if not gcfg.enabled:
             return x0
-        from dataclasses import replace
-
         gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda)  # this model's own (GuidanceConfig)
         k = self.cfg.n_seed
         sdf = seg.target.sdf.to(x0.device)

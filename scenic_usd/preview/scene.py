@@ -34,6 +34,7 @@ from scenic_usd.stage.character import CharacterStart, character_prim, read_char
 from scenic_usd.stage.contract import StageFrame, open_stage
 from scenic_usd.stage.goals import read_goals
 from scenic_usd.stage.motion_layers import sample_name
+from scenic_usd.stage.scene import read_texts
 from scenic_usd.stage.summary import MOTION_VARIANT_SET
 from scenic_usd.stage.surface import scene_point_prims
 
@@ -510,10 +511,7 @@ def read_motion(stage: Usd.Stage, frame: StageFrame) -> MotionTrack | None:
             contacts = np.clip(np.asarray([list(v) for v in vals], dtype=np.float32), 0.0, 1.0)
     contact_joints = [names.index(n) for n in CONTACT_JOINTS] if all(n in names for n in CONTACT_JOINTS) else []
 
-    texts = []
-    t_attr, r_attr = root.GetAttribute("scenic:text:texts"), root.GetAttribute("scenic:text:frameRanges")
-    if t_attr and r_attr and t_attr.Get() is not None and r_attr.Get() is not None:
-        texts = [(str(s), int(r[0]), int(r[1])) for s, r in zip(t_attr.Get(), r_attr.Get())]
+    texts = [(x["text"], *x["frames"]) for x in read_texts(root)]
 
     faces = None
     poser = None
