@@ -152,3 +152,18 @@ def test_pose_points_batched(proxy):
     pts = proxy.points_local[::-1].copy()
     ref = np.einsum("bpij,pj->bpi", grot[:, idx], pts) + gpos[:, idx]
     np.testing.assert_allclose(pose_points(pts, idx, grot, gpos), ref, atol=1e-12)
+
+
+def test_pose_points_at_poses_just_the_chosen_points(proxy):
+    from scenic_usd.body.proxy import pose_points_at
+
+    g = torch.Generator().manual_seed(3)
+    b, n, j = 2, 5, len(proxy.joints_rest)
+    rot = torch.linalg.qr(torch.randn(b, n, j, 3, 3, generator=g)).Q
+    pos = torch.randn(b, n, j, 3, generator=g)
+    local = torch.as_tensor(proxy.points_local, dtype=torch.float32)
+    owner = torch.as_tensor(proxy.point_joint)
+    every = pose_points(local, owner, rot, pos).flatten(1, 2)  # (B, N * P, 3)
+    index = torch.randint(0, every.shape[1], (b, 17), generator=g)
+    picked = pose_points_at(local, owner, rot, pos, index)
+    torch.testing.assert_close(picked, torch.gather(every, 1, index[..., None].expand(b, 17, 3)), atol=1e-5, rtol=0)

@@ -61,6 +61,8 @@ def test_eval_prints_the_table_for_every_method_and_writes_json(setup, tmp_path)
     (["--data", "nowhere"], "not a dataset folder"),
     (["--methods", "gt,bogus"], "unknown method"),
     (["--methods", "x=no/such/model"], "no such model folder"),
+    (["--methods", "x=scenic?stepz=3"], "not FIELD=VALUE of a guidance field"),
+    (["--methods", "x=scenic?steps=many"], "is not a int for steps"),
 ])
 def test_eval_bad_input_is_one_line_and_exit_2(setup, args, message):
     runner, cli, root, data = setup
@@ -68,3 +70,13 @@ def test_eval_bad_input_is_one_line_and_exit_2(setup, args, message):
     res = runner.invoke(cli, base + args)
     assert res.exit_code == 2
     assert message in res.output and "Traceback" not in res.output
+
+
+def test_a_method_may_set_guidance_fields_for_itself():
+    """A before / after pair in one run: the same model, one method with its own guidance."""
+    from scenic_usd.cli.eval import parse_methods
+
+    spec = parse_methods("gt,scenic,before=scenic?active_margin=0&steps=12&enabled=false,abl=runs/x", "models/m")
+    assert [s[0] for s in spec] == ["ground truth", "SCENIC (ours)", "before", "abl"]
+    assert spec[2][1:] == ("model", "models/m", {"active_margin": 0.0, "steps": 12, "enabled": False})
+    assert spec[1][3] == {} and spec[3][2:] == ("runs/x", {})

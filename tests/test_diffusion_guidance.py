@@ -38,7 +38,7 @@ def test_guidance_reduces_the_physics_loss_of_a_penetrating_motion():
     x0 = _sunk_standing_motion()
     frame = Frame(torch.zeros(1, 3), torch.zeros(1))
     dec = _Decoder()
-    decode = lambda x: dec.decode(x, frame)[:3]  # noqa: E731
+    decode = lambda x, point_index=None: dec.decode(x, frame, point_index)[:3]  # noqa: E731
     patch = HeightPatch.flat(0.0)
     feet = body_constants()["foot_heights"]
     cfg = GuidanceConfig()
@@ -94,7 +94,7 @@ def test_the_goal_term_puts_the_arrival_frame_on_the_goal():
     target_xy, target_h = torch.tensor([[1.15, 0.0]]), torch.tensor([0.3])
     frame = Frame(torch.zeros(1, 3), torch.zeros(1))
     dec = _Decoder()
-    decode = lambda x: dec.decode(x, frame)[:3]  # noqa: E731
+    decode = lambda x, point_index=None: dec.decode(x, frame, point_index)[:3]  # noqa: E731
     last = N_FRAMES - 1
 
     def goal_fn(x):
@@ -122,7 +122,7 @@ def test_a_foot_the_labels_call_free_is_not_pulled_to_the_ground():
     x0 = _sunk_standing_motion(depth=-0.15)
     frame = Frame(torch.zeros(1, 3), torch.zeros(1))
     dec = _Decoder()
-    decode = lambda x: dec.decode(x, frame)[:3]  # noqa: E731
+    decode = lambda x, point_index=None: dec.decode(x, frame, point_index)[:3]  # noqa: E731
     patch = HeightPatch.flat(0.0)
     feet = body_constants()["foot_heights"]
 
@@ -157,3 +157,51 @@ def test_sit_and_lie_segments_are_smoothed_with_their_own_lambda(monkeypatch):
     InteractionModel.guide(me, seg, torch.zeros(1, 40, 139), cfg)
     assert seen[0].smooth_lambda == cfg.interaction_smooth_lambda == 400.0
     assert cfg.smooth_lambda == 3.0  # the caller's config is not changed
+
+
+def test_adam_is_torch_adam_step_by_step():
+    from scenic_usd.diffusion.guidance import Adam
+
+    g = torch.Generator().manual_seed(1)
+    ours = torch.randn(3, 7, generator=g)
+    theirs = ours.clone().requires_grad_(True)
+    opt, ref = Adam(ours, lr=0.05), torch.optim.Adam([theirs], lr=0.05)
+    for _ in range(25):
+        grad = torch.randn(3, 7, generator=g) * 10 ** torch.randint(-6, 2, (3, 7), generator=g)
+        opt.step(grad)
+        theirs.grad = grad.clone()
+        ref.step()
+        torch.testing.assert_close(ours, theirs.detach(), atol=1e-6, rtol=0)
+
+
+def test_the_penetration_term_on_the_points_near_the_surface_is_the_whole_term():
+    """The active set (points < active_margin above the surface) gives the objective that all
+    points give, on a body sunk into a step: its terms after guidance match either way."""
+    from scenic_usd.diffusion.guidance import ActivePoints
+
+    x0 = _sunk_standing_motion(depth=0.05)
+    frame = Frame(torch.zeros(1, 3), torch.zeros(1))
+    dec = _Decoder()
+    decode = lambda x, point_index=None: dec.decode(x, frame, point_index)[:3]  # noqa: E731
+    heights = torch.zeros(1, 32, 32)
+    heights[:, :, 16:] = 0.06  # a 6 cm step under the right half of the body
+    patch = HeightPatch(heights, 0.05)
+    feet = body_constants()["foot_heights"]
+    with torch.no_grad():
+        _, points, _ = decode(x0)
+    active = ActivePoints.near_surface(points, patch.sample, N_SEED, 0.1, 0.5)
+    depth = patch.sample(points[..., :2]) - points[..., 2]
+    near = (depth > -0.1)[:, N_SEED:]
+    assert int(active.mask.sum()) == int(near.sum()) and 0 < int(near.sum()) < near.numel() // 2
+    assert active.count == (N_FRAMES - N_SEED) * points.shape[2]
+    # the penetration on the active points is the penetration on all of them
+    contact = torch.ones(1, N_FRAMES, 4)
+    full = guidance_losses(x0, decode, patch.sample, feet, contact, GuidanceConfig(), first=N_SEED)
+    part = guidance_losses(x0, decode, patch.sample, feet, contact, GuidanceConfig(), first=N_SEED, active=active)
+    torch.testing.assert_close(part["penetration"], full["penetration"], rtol=1e-5, atol=0)
+    pose = N_JOINTS * 6 + 3
+    outs = [guide_x0(x0, decode, patch.sample, feet, GuidanceConfig(active_margin=m), n_fixed=N_SEED, smooth_dims=pose)
+            for m in (0.0, 0.1)]
+    after = [guidance_losses(o, decode, patch.sample, feet, contact, GuidanceConfig(), first=N_SEED) for o in outs]
+    for key in ("contact", "penetration", "smoothness"):
+        torch.testing.assert_close(after[1][key], after[0][key], rtol=0.05, atol=1e-7)

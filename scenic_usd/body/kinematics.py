@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
 import torch
 
 from scenic_usd.body._arrays import numpy_in_out
@@ -16,19 +17,17 @@ from scenic_usd.body.skeleton import SMPL22, Skeleton
 
 
 @functools.lru_cache(maxsize=8)
-def _levels(parents: tuple[int, ...]) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
-    """The tree by depth: for each level after the root's, (its joints, the index of each one's
-    parent within the level before), and the permutation from level order back to joint order."""
-    depth = [0] * len(parents)
-    for j in range(1, len(parents)):
-        depth[j] = depth[parents[j]] + 1
-    by_level = [[j for j in range(len(parents)) if depth[j] == d] for d in range(max(depth) + 1)]
-    levels = []
-    for prev, cur in zip(by_level, by_level[1:]):
-        slot = {j: i for i, j in enumerate(prev)}
-        levels.append((torch.tensor(cur), torch.tensor([slot[parents[j]] for j in cur])))
-    order = [j for lv in by_level for j in lv]
-    return levels, torch.tensor(order).argsort()
+def _jumps(parents: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
+    """Pointer jumping over the tree: step s composes each joint's transform with the one 2^s
+    ancestors up (index J: an identity that the root and joints near it point to once they
+    are done). ceil(log2(depth + 1)) steps: 3 for SMPL22, whose deepest joint is 7 below the root."""
+    j = len(parents)
+    anc = [j] + list(parents[1:]) + [j]
+    steps = []
+    while any(a != j for a in anc[:j]):
+        steps.append(torch.tensor(anc))
+        anc = [anc[a] for a in anc]
+    return tuple(steps)
 
 
 @numpy_in_out
@@ -46,25 +45,25 @@ def forward_kinematics(
     Returns (global_pos (..., J, 3), global_rot (..., J, 3, 3)):
     R_j = R_parent @ local_j and p_j = p_parent + R_parent @ offset_j.
 
-    Computed a tree level at a time (SMPL22: 7 levels below the pelvis instead of 21 joints),
-    every joint of a level in one batched product: the same numbers, a third of the operations,
-    which is what the per-step cost of test-time guidance (a backward pass through this, 40
-    times a segment) is made of.
+    Computed by pointer jumping on 3 x 4 affine transforms (``_jumps``): every joint composes
+    with an ancestor at once, 3 batched products for SMPL22 instead of one per tree level (7)
+    or joint (21). The products are what the per-step cost of the test-time guidance (a
+    backward pass through this, 20 times a segment) is made of.
     """
     if offsets is None:
         offsets = torch.tensor(skeleton.offsets, dtype=local_rot.dtype, device=local_rot.device)
-    levels, back = _levels(tuple(skeleton.parents))
-    dev = local_rot.device
-    batch = torch.broadcast_shapes(root_pos.shape[:-1], local_rot.shape[:-3])
-    rots = [local_rot[..., :1, :, :].expand(batch + (1, 3, 3))]
-    pos = [root_pos[..., None, :].expand(batch + (1, 3))]
-    for joints, parent in levels:
-        joints, parent = joints.to(dev), parent.to(dev)
-        r_par = rots[-1].index_select(-3, parent)
-        pos.append(pos[-1].index_select(-2, parent) + (r_par @ offsets.index_select(-2, joints)[..., None])[..., 0])
-        rots.append(r_par @ local_rot.index_select(-3, joints))
-    back = back.to(dev)
-    return torch.cat(pos, -2).index_select(-2, back), torch.cat(rots, -3).index_select(-3, back)
+    # numpy's shape arithmetic: torch.broadcast_shapes imports torch._refs (a second, once a process)
+    batch = tuple(np.broadcast_shapes(tuple(root_pos.shape[:-1]), tuple(local_rot.shape[:-3]),
+                                      tuple(offsets.shape[:-2])))
+    j = local_rot.shape[-3]
+    t = torch.cat([root_pos[..., None, :].expand(batch + (1, 3)), offsets[..., 1:, :].expand(batch + (j - 1, 3))], -2)
+    m = torch.cat([torch.cat([local_rot.expand(batch + (j, 3, 3)), t[..., None]], -1),
+                   torch.eye(3, 4, dtype=local_rot.dtype, device=local_rot.device).expand(batch + (1, 3, 4))], -3)
+    for anc in _jumps(tuple(skeleton.parents)):
+        up = m.index_select(-3, anc.to(m.device))
+        r = up[..., :3] @ m  # (R_a, t_a) o (R, t) = (R_a R, R_a t + t_a)
+        m = torch.cat([r[..., :3], r[..., 3:] + up[..., 3:]], -1)
+    return m[..., :j, :, 3].contiguous(), m[..., :j, :, :3].contiguous()
 
 
 @numpy_in_out

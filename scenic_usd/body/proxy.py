@@ -196,6 +196,28 @@ def pose_points(
     return flat.index_select(-2, slot.to(dev))
 
 
+def pose_points_at(
+    points_local: torch.Tensor, joint_idx: torch.Tensor, global_rot: torch.Tensor, global_pos: torch.Tensor,
+    index: torch.Tensor,
+) -> torch.Tensor:
+    """``pose_points`` for a chosen few: the points ``index`` (B, M) into each window's flattened
+    (frames x points) grid, for global_rot (B, N, J, 3, 3) and global_pos (B, N, J, 3). Returns
+    (B, M, 3), equal to ``pose_points(...).flatten(1, 2)`` gathered at ``index``.
+
+    The final-step guidance's penetration term needs only the points near the surface (a walking
+    body's soles, not its head): posing those alone is a fraction of posing all of them."""
+    b, n, j = global_rot.shape[:3]
+    p = points_local.shape[0]
+    index = index.to(global_rot.device)
+    point = index % p
+    slot = (index // p) * j + joint_idx.to(global_rot.device)[point]  # (B, M): the frame's joint
+    rows = torch.arange(b, device=global_rot.device)[:, None]
+    rot = global_rot.reshape(b, n * j, 3, 3)[rows, slot]
+    pos = global_pos.reshape(b, n * j, 3)[rows, slot]
+    local = points_local.to(global_rot)[point]
+    return (rot @ local[..., None])[..., 0] + pos
+
+
 # --------------------------------------------------------------------------- proxy
 
 

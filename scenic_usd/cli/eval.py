@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -26,23 +27,43 @@ def _dataset_root(path: str) -> Path:
     return p
 
 
-def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, str | None]]:
-    """'gt,scenic,no-canon=runs/x,motion-matching' -> [(name, kind, model path)]."""
+def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, str | None, dict]]:
+    """'gt,scenic,no-canon=runs/x,all-points=scenic?active_margin=0,motion-matching' ->
+    [(name, kind, model path, guidance overrides)]. After a model, ``?FIELD=VALUE&...`` sets
+    ``GuidanceConfig`` fields for that method alone (a before / after pair in one run); the
+    model ``scenic`` is --model or the shipped one."""
+    from dataclasses import fields
+
+    from scenic_usd.diffusion.guidance import GuidanceConfig
     from scenic_usd.generate import DEFAULT_MODEL
 
+    known = {f.name: f.type for f in fields(GuidanceConfig)}
     out = []
     for item in (s.strip() for s in spec.split(",")):
         if not item:
             continue
         name, sep, path = item.partition("=")
         if sep:
-            out.append((name, "model", path))
+            path, _, query = path.partition("?")
+            overrides = {}
+            for pair in filter(None, query.split("&")):
+                key, eq, value = pair.partition("=")
+                if key not in known or not eq:
+                    raise InputError("--methods", f"{item!r}: {pair!r} is not FIELD=VALUE of a guidance field "
+                                                  f"({', '.join(known)})")
+                kind = bool if known[key] in (bool, "bool") else int if known[key] in (int, "int") else float
+                try:
+                    overrides[key] = (value.lower() in ("1", "true", "yes", "on")) if kind is bool else kind(value)
+                except ValueError:
+                    raise InputError("--methods", f"{item!r}: {value!r} is not a {kind.__name__} for {key}") from None
+            model_path = (default_model or str(DEFAULT_MODEL)) if path == "scenic" else path
+            out.append((name, "model", model_path, overrides))
         elif name in ("gt", "ground-truth"):
-            out.append(("ground truth", "gt", None))
+            out.append(("ground truth", "gt", None, {}))
         elif name == "scenic":
-            out.append(("SCENIC (ours)", "model", default_model or str(DEFAULT_MODEL)))
+            out.append(("SCENIC (ours)", "model", default_model or str(DEFAULT_MODEL), {}))
         elif name in ("mm", "motion-matching"):
-            out.append(("motion matching", "mm", None))
+            out.append(("motion matching", "mm", None, {}))
         else:
             raise InputError("--methods", f"unknown method {item!r} (gt, scenic, motion-matching or NAME=MODEL_FOLDER)")
     if not out:
@@ -54,7 +75,9 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
 @click.option("--data", "data_dir", required=True, help="Dataset folder from 'scenic-usd dataset build' (or its test/).")
 @click.option("--model", default=None, help="Model folder for the 'scenic' method; default: the shipped model.")
 @click.option("--methods", default=DEFAULT_METHODS, show_default=True,
-              help="Comma list: gt, scenic, motion-matching, NAME=MODEL_FOLDER (e.g. an ablation).")
+              help="Comma list: gt, scenic, motion-matching, NAME=MODEL_FOLDER (e.g. an ablation); "
+                   "NAME=MODEL_FOLDER?FIELD=VALUE&... also sets guidance fields for that method "
+                   "(before=scenic?active_margin=0: the shipped model with the guidance posing every point).")
 @click.option("--windows", type=int, default=100, show_default=True,
               help="Test windows (stratified by class); 0: only the --stage stages.")
 @click.option("--repeats", type=int, default=3, show_default=True, help="Runs per method with different seeds.")
@@ -120,7 +143,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     interaction_folder = _interaction_model(interaction_model) if interaction_on else None
     navigation_on = bool(windows or stages)
     spec = parse_methods(methods, model)
-    for _, kind, path in spec:
+    for _, kind, path, _ in spec:
         if kind == "model" and not Path(path).exists():
             raise InputError(path, "no such model folder")
     if not navigation_on:  # the interaction table alone: no navigation methods to build or run
@@ -143,14 +166,16 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
     if text_guidance is not None:
         rollout.cfg_scale = text_guidance
     built = []
-    for name, kind, path in spec:
+    pipes = {}  # one pipeline per model folder: methods that differ only in guidance share it
+    for name, kind, path, overrides in spec:
         if kind == "gt":
             built.append(P.ground_truth_method())
         elif kind == "model":
-            pipe = ScenicPipeline.from_pretrained(path)
-            built.append(P.rollout_method(name, lambda *a, pipe=pipe, **kw: pipe(*a, config=rollout, **kw),
-                                          batched=lambda *a, pipe=pipe, **kw: pipe.rollouts(*a, config=rollout, **kw)))
-    for name, kind, _ in spec:
+            pipe = pipes.get(path) or pipes.setdefault(path, ScenicPipeline.from_pretrained(path))
+            rc = replace(rollout, guidance=replace(rollout.guidance, **overrides)) if overrides else rollout
+            built.append(P.rollout_method(name, lambda *a, pipe=pipe, rc=rc, **kw: pipe(*a, config=rc, **kw),
+                                          batched=lambda *a, pipe=pipe, rc=rc, **kw: pipe.rollouts(*a, config=rc, **kw)))
+    for name, kind, _, _ in spec:
         if kind == "mm":
             # unseen prompts are classified in the shipped model's text space, whatever else runs
             default_text = load_model(DEFAULT_MODEL)[1].conditioner()
@@ -206,7 +231,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
 
         doc = {"data": str(root), "windows": [int(i) for i in picked], "repeats": repeats, "sampler": sampler,
                "steps": steps, "guidance": guidance, "text_guidance": text_guidance, "seed": seed, "recogniser": rec_metrics,
-               "methods": [{"name": n, "kind": k, "model": p} for n, k, p in spec],
+               "methods": [{"name": n, "kind": k, "model": p, "guidance": g} for n, k, p, g in spec],
                "test": [_result_json(r) for r in results], "stages": [_result_json(r) for r in stage_results],
                "stage_files": list(stages)}
         if interaction is not None:

@@ -79,6 +79,8 @@ class GuidanceConfig:
     project_lambda: float = 0.09  # the same smoothing, lighter, after every Adam step (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
+    # the penetration term poses only the points this close above the surface (0: all of them)
+    active_margin: float = 0.1
     goal_weight: float = 100.0
     enabled: bool = True
 
@@ -101,11 +103,17 @@ def foot_contact_loss(feet: torch.Tensor, contact: torch.Tensor, height_fn, foot
     return ((wv * vel).flatten(1).sum(1) + (w * dz.pow(2)).flatten(1).sum(1)) / denom
 
 
-def penetration_loss(points: torch.Tensor, height_fn, max_depth: float = 0.5) -> torch.Tensor:
-    """points (B, ..., 3) -> (B,) mean squared depth below the surface (0 beyond ``max_depth``)."""
+def penetration_loss(points: torch.Tensor, height_fn, max_depth: float = 0.5, active: "ActivePoints | None" = None
+                     ) -> torch.Tensor:
+    """points (B, ..., 3) -> (B,) mean squared depth below the surface (0 beyond ``max_depth``).
+    With ``active``, points are that set's (B, M, 3) and the mean is over all ``active.count``
+    points of the window (the others are taken to be above the surface)."""
     depth = height_fn(points[..., :2]) - points[..., 2]
     ok = (depth > 0) & (depth <= max_depth)
-    return torch.where(ok, depth, torch.zeros_like(depth)).pow(2).flatten(1).mean(1)
+    sq = torch.where(ok, depth, torch.zeros_like(depth)).pow(2)
+    if active is None:
+        return sq.flatten(1).mean(1)
+    return (sq * active.mask).sum(1) / active.count
 
 
 def smoothness_loss(joints: torch.Tensor) -> torch.Tensor:
@@ -126,20 +134,73 @@ def goal_loss(root_xy: torch.Tensor, heading: torch.Tensor, target_xy: torch.Ten
     return d + heading_weight * (1.0 - torch.cos(heading - torch.as_tensor(target_heading).to(heading)))
 
 
+@dataclass
+class ActivePoints:
+    """The body points the penetration term looks at: ``index`` (B, M) into each window's
+    flattened (frames x points) grid, ``mask`` (B, M) 1 where an index is real (rows are padded to
+    the longest), ``count`` the points per window in all (frames ``first:`` x points)."""
+
+    index: torch.Tensor
+    mask: torch.Tensor
+    count: int
+
+    @classmethod
+    def near_surface(cls, points: torch.Tensor, height_fn, first: int, margin: float, max_depth: float
+                     ) -> "ActivePoints":
+        """The points (B, N, P, 3) of frames ``first:`` that are less than ``margin`` above the
+        surface (and not under another storey): the only ones whose penetration the guidance's
+        few small steps can change. A walking body's soles, not its head."""
+        b, n, p, _ = points.shape
+        depth = height_fn(points[..., :2]) - points[..., 2]
+        near = (depth > -margin) & (depth <= max_depth + margin)
+        near[:, :first] = False
+        counts = near.flatten(1).sum(1)
+        m = max(int(counts.max()), 1)
+        # each row's active indices first (a stable sort puts True before False), padded by the rest
+        order = torch.sort((~near).flatten(1).to(torch.uint8), dim=1, stable=True).indices[:, :m]
+        mask = (torch.arange(m, device=points.device)[None] < counts[:, None]).to(points.dtype)
+        return cls(order, mask, (n - first) * p)
+
+
 def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,
-                    goal_fn: Callable | None = None) -> dict:
+                    goal_fn: Callable | None = None, active: ActivePoints | None = None) -> dict:
     """The losses on x0, each (B,) per window, and their weighted ``total`` summed over the
     batch; ``first`` = first frame included in the contact/penetration terms; ``goal_fn(x0)`` ->
     the goal term per window (e.g. ``goal_loss`` at the arrival frame; 0 for a window that does
-    not arrive), or None."""
-    joints, points, _ = decode_fn(x0)
+    not arrive), or None. ``active``: penetration on those points only (``decode_fn(x,
+    point_index)`` poses just them); the returned ``points`` are then those."""
+    if active is None:
+        joints, points, _ = decode_fn(x0)
+        p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
+    else:
+        joints, points, _ = decode_fn(x0, active.index)
+        p = penetration_loss(points, height_fn, cfg.max_depth, active)
     feet = joints[:, first:, list(FOOT_JOINTS)]
     c = foot_contact_loss(feet, contact[:, first:], height_fn, foot_heights)
-    p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
     s = smoothness_loss(joints[:, max(first - 2, 0):])
     g = goal_fn(x0) if goal_fn is not None else x0.new_zeros(x0.shape[0])
     total = (cfg.physics_weight * (c + p) + cfg.smooth_weight * s + cfg.goal_weight * g).sum()
-    return {"contact": c, "penetration": p, "smoothness": s, "goal": g, "total": total}
+    return {"contact": c, "penetration": p, "smoothness": s, "goal": g, "total": total, "points": points}
+
+
+class Adam:
+    """Adam on one tensor, in place: the same arithmetic as ``torch.optim.Adam``'s single-tensor
+    path (default betas, eps, no weight decay; the test checks it step by step). Its own because
+    the first ``torch.optim.Optimizer`` a process builds imports ``torch._dynamo``: 2 s, once per
+    ``generate`` process, for the few lines below."""
+
+    def __init__(self, param: torch.Tensor, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.param, self.lr, self.betas, self.eps = param, lr, betas, eps
+        self.m, self.v, self.t = torch.zeros_like(param), torch.zeros_like(param), 0
+
+    @torch.no_grad()
+    def step(self, grad: torch.Tensor) -> None:
+        b1, b2 = self.betas
+        self.t += 1
+        self.m.lerp_(grad, 1 - b1)
+        self.v.mul_(b2).addcmul_(grad, grad, value=1 - b2)
+        denom = (self.v.sqrt() / (1 - b2 ** self.t) ** 0.5).add_(self.eps)
+        self.param.addcdiv_(self.m, denom, value=-self.lr / (1 - b1 ** self.t))
 
 
 @lru_cache(maxsize=16)
@@ -182,8 +243,13 @@ def guide_x0(
     """Refine x0 (B, N, D) by ``cfg.steps`` Adam steps on frames ``n_fixed:`` (the rest fixed),
     with ``temporal_smooth`` of channels ``:smooth_dims`` before and after (none when
     ``smooth_dims`` is None); ``goal_fn`` adds the goal term (see ``guidance_losses``);
-    ``extra_fn(x) -> (B,)`` any further per-window term, weighted by the caller (the
+    ``extra_fn(x, points) -> (B,)`` any further per-window term, weighted by the caller, given
+    the world proxy points (B, N - n_fixed, P, 3) of the free frames posed for the other terms (the
     interaction model's collision with its object).
+
+    The penetration term poses only the points less than ``cfg.active_margin`` above the surface
+    in the smoothed x0 (``ActivePoints``; all of them when ``extra_fn`` needs them all):
+    ``decode_fn(x, point_index)`` must then pose just those (``model.pipeline.decode_world``).
 
     The contact labels are read once from the smoothed x0 and held fixed:
     ``contact_fn(joints, contacts) -> (B, N, 4)`` 0/1 labels from its decoded joints and contact
@@ -195,27 +261,32 @@ def guide_x0(
         return x0
     smooth = (lambda x: temporal_smooth(x, n_fixed, cfg.smooth_lambda, smooth_dims)) if smooth_dims else (lambda x: x)  # noqa: E731
     x0 = smooth(x0)
+    lo = max(n_fixed - 2, 0)
     with torch.no_grad():
-        joints, _, con = decode_fn(x0)
+        joints, points, con = decode_fn(x0)
         contact = (contact_fn(joints, con) if contact_fn is not None else con > cfg.contact_threshold).to(x0)
+        active = None
+        if cfg.active_margin > 0 and extra_fn is None:
+            active = ActivePoints.near_surface(points[:, lo:], height_fn, n_fixed - lo, cfg.active_margin,
+                                               cfg.max_depth)
     fixed = x0[:, :n_fixed].detach()
     free = x0[:, n_fixed:].detach().clone().requires_grad_(True)
-    lo = max(n_fixed - 2, 0)
-    opt = torch.optim.Adam([free], lr=cfg.lr)
+    opt = Adam(free, lr=cfg.lr)
     with torch.enable_grad():
         for _ in range(cfg.steps):
-            opt.zero_grad(set_to_none=True)
+            free.grad = None
             x = torch.cat([fixed, free], 1)
             # decode only from two frames before the free ones (the smoothness term's reach):
             # the seed frames before them add nothing but cost
-            loss = guidance_losses(x[:, lo:], decode_fn, height_fn, foot_heights, contact[:, lo:], cfg,
-                                   first=n_fixed - lo)["total"]
+            terms = guidance_losses(x[:, lo:], decode_fn, height_fn, foot_heights, contact[:, lo:], cfg,
+                                    first=n_fixed - lo, active=active)
+            loss = terms["total"]
             if goal_fn is not None:
                 loss = loss + cfg.goal_weight * goal_fn(x).sum()
             if extra_fn is not None:
-                loss = loss + extra_fn(x).sum()
+                loss = loss + extra_fn(x, terms["points"][:, n_fixed - lo:]).sum()
             loss.backward()
-            opt.step()
+            opt.step(free.grad)
             if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)
                 with torch.no_grad():
                     free.copy_(temporal_smooth(torch.cat([fixed, free], 1), n_fixed, cfg.project_lambda,

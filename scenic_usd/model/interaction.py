@@ -312,9 +312,10 @@ class InteractionModel:
         k = self.cfg.n_seed
         sdf = seg.target.sdf.to(x0.device)
 
-        def collision(x):  # the paper's collision objective, per window (B,), over the future frames
-            _, pts, *_ = self.decode_world(x, seg.frame, local=True)
-            return OBJECT_WEIGHT[seg.target.action] * object_penetration(pts[:, k:], sdf)
+        def collision(x, points):  # the paper's collision objective, per window (B,), over the future frames
+            b, n, p, _ = points.shape  # world points, posed once for every term; into the object's frame
+            local = seg.frame.points_to_local(points.reshape(b, n * p, 3)).reshape(b, n, p, 3)
+            return OBJECT_WEIGHT[seg.target.action] * object_penetration(local, sdf)
 
         dec = lambda x: self.decode_world(x, seg.frame)[:3]  # noqa: E731
         labels = None if contact_fn is None else (lambda joints, con: contact_fn(joints, con, seg.patch))

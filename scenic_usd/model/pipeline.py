@@ -58,7 +58,7 @@ import torch
 
 from scenic_usd.body import smpl_neutral
 from scenic_usd.body.kinematics import forward_kinematics
-from scenic_usd.body.proxy import BodyProxy, pose_points, surface_points
+from scenic_usd.body.proxy import BodyProxy, pose_points, pose_points_at, surface_points
 from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guide_x0
@@ -257,16 +257,22 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
     return torch.cat([xy, pos[:, 2:]], -1), torch.cat([root[:, None], rot6d[:, 1:]], 1)
 
 
-def decode_world(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False):
+def decode_world(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False, point_index=None):
     """Normalised features (B, N, D) -> joints (B, N, 22, 3), proxy points (B, N, P, 3), contacts,
-    root positions and local rotation matrices: in the world, or in ``frame`` when ``local``."""
+    root positions and local rotation matrices: in the world, or in ``frame`` when ``local``.
+    ``point_index`` (B, M): only those points of each window's flattened (N x P) grid, (B, M, 3)
+    (``body.proxy.pose_points_at``; the guidance's active set)."""
     rot6d, pos, con = unpack_features(normalizer.denormalize(x0))
     if not local:
         pos, rot6d = from_canonical(pos, rot6d, frame)
     mats = rotation_6d_to_matrix(rot6d)
     joints, grot = forward_kinematics(pos, mats)
     bc = body_constants()
-    pts = pose_points(bc["points_local"].to(x0), bc["points_joint"].to(x0.device), grot, joints)
+    local_pts, owner = bc["points_local"].to(x0), bc["points_joint"].to(x0.device)
+    if point_index is None:
+        pts = pose_points(local_pts, owner, grot, joints)
+    else:
+        pts = pose_points_at(local_pts, owner, grot, joints, point_index)
     return joints, pts, con, pos, mats
 
 
@@ -364,8 +370,8 @@ class ScenicPipeline:
         pos, rot = place_seed(seed[0], seed[1], start, heading_deg)
         return pos, rot, torch.ones(k, 4)
 
-    def _decode_world(self, x0: torch.Tensor, frame: Frame):
-        return decode_world(x0, frame, self.normalizer)
+    def _decode_world(self, x0: torch.Tensor, frame: Frame, point_index=None):
+        return decode_world(x0, frame, self.normalizer, point_index=point_index)
 
     # ------------------------------------------------------------------ rollout steps
     def start_state(self, goals: list[Goal], surface, start, start_heading_deg: float, seed_motion: dict | None,
@@ -512,7 +518,7 @@ class ScenicPipeline:
                 g = goal_loss(rp_[idx, at, :2], hd_[idx, at], seg.target[idx, :2], target_h)
                 return x.new_zeros(len(x)).index_add(0, idx, g)
 
-        dec = lambda x: self._decode_world(x, seg.frame)[:3]  # noqa: E731
+        dec = lambda x, point_index=None: self._decode_world(x, seg.frame, point_index)[:3]  # noqa: E731
         # smooth the rotation and root channels, never the contact ones
         return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
                         smooth_dims=N_JOINTS * 6 + 3, goal_fn=goal_fn,

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from scenic_usd.model.features import Frame, heading_from_6d
+from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, Frame, heading_from_6d
 
 EGO_N = 12
 EGO_EXTENT = 1.2
@@ -89,6 +89,7 @@ class HeightPatch:
         if center is None:
             center = torch.zeros(b, 2, device=dev)
         self.center = torch.as_tensor(center, dtype=torch.float32, device=dev).reshape(-1, 2).expand(b, 2)
+        self._grid = None  # (image, centre, 1 / half extent) for grid_sample, made on first use
 
     def __len__(self) -> int:
         return self.heights.shape[0]
@@ -117,12 +118,13 @@ class HeightPatch:
         b = xy.shape[0]
         shape = xy.shape[1:-1]
         pts = xy.reshape(b, -1, 2)
-        _, h, w = self.heights.shape
-        half = torch.stack([(w - 1) / 2 * self.cell, (h - 1) / 2 * self.cell], -1)  # (B, 2)
-        g = (pts - self.center[:, None, :].to(pts)) / half[:, None, :].to(pts)
-        out = F.grid_sample(
-            self.heights[:, None].to(pts), g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True
-        )
+        if self._grid is None or self._grid[0].dtype != pts.dtype:  # once a patch: sampled every step
+            _, h, w = self.heights.shape
+            half = torch.stack([(w - 1) / 2 * self.cell, (h - 1) / 2 * self.cell], -1)  # (B, 2)
+            self._grid = (self.heights[:, None].to(pts), self.center[:, None, :].to(pts), 1.0 / half[:, None, :].to(pts))
+        image, center, inv_half = self._grid
+        g = (pts - center) * inv_half
+        out = F.grid_sample(image, g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True)
         return out[:, 0, :, 0].reshape((b,) + shape)
 
     @classmethod
@@ -162,9 +164,9 @@ def scene_features(
 
     root_pos (B, N, 3) and heading (B, N) in ``frame`` (B,); ``patch`` in world coordinates.
     """
-    pts = ego_points(root_pos[..., :2], heading)  # (B, N, P, 2) canonical
-    b, n, p, _ = pts.shape
-    world = frame.xy_to_world(pts.reshape(b, n * p, 2)).reshape(b, n, p, 2)
+    # the ego grid turned by the heading in the world (canonical heading + the frame's), placed
+    # at the root's world position: one rotation of the grid, not one into canonical and another out
+    world = ego_points(frame.xy_to_world(root_pos[..., :2]), heading + frame.heading[:, None].to(heading))
     h = patch.sample(world) - frame.origin[:, None, None, 2].to(world)
     h = h.clamp(*HEIGHT_CLIP)
     z = root_pos[..., 2:3].clamp(*HEIGHT_CLIP)
@@ -173,8 +175,8 @@ def scene_features(
 
 def root_path(x: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
     """Root position (B, N, 3) and heading (B, N) in the canonical frame from normalised features."""
-    d = normalizer.denormalize(x)
-    return d[..., 132:135], heading_from_6d(d[..., 0:6])
+    return (normalizer.denormalize(x, ROOT_POS_SLICE),
+            heading_from_6d(normalizer.denormalize(x, ROOT_ROT_SLICE)))
 
 
 def perturb_path(
