@@ -2,7 +2,10 @@
 
 Both shots walk the flat sample's ground along a serpentine of goals 1.5 m apart, with the
 shipped model, DDIM 20 steps (the cost per segment is what matters here, not the sampler), one
-thread, each in a fresh process so its peak memory is its own. Rows: seconds per generated
+thread, each in a fresh process so its peak memory is its own; what a process pays once (the
+weights, the sentence encoder, imports, the ONNX session) is paid before the clock starts, by
+loading the model and a one-segment shot, so the rows measure what grows with the shot. Rows:
+seconds per generated
 frame for each shot and their ratio (flat: ~1), peak resident memory for each and their
 ratio, and the share of the UsdSkel writing (sample layers + composing) in the 20-goal run.
 
@@ -41,6 +44,8 @@ save_stage(stage)
 opts = GenerateOptions(sampler="ddim", steps=20, max_segments=4 * n, seed=0)
 loaded = load_generator(None)  # the one-off costs (weights, sentence encoder) are not per frame
 loaded.pipeline.text.embed(["a person walks forward"])
+# nor are the process's (imports: scipy for the planner, the ONNX session): a one-segment shot first
+generate(stage_path, GenerateOptions(sampler="ddim", steps=2, max_segments=1, seed=0), write=False, loaded=loaded)
 t = time.perf_counter()
 result = generate(stage_path, opts, write=False, loaded=loaded)
 gen_s = time.perf_counter() - t
