@@ -9,8 +9,7 @@ sit goal succeeds (the pelvis 5-22 cm above the seat and over it, the head above
 least 1 s) with a contact gap (the buttocks' lowest point over the seat, minus the seat top)
 of at most 3 cm and a penetration into the armchair of at most 2 cm, and the lie goal
 succeeds (pelvis and head within 25 cm above the sofa for at least 1 s). The bars are the
-issue's; the lying one is not met yet (a strict xfail: it fails the suite once it passes, so
-the mark comes off).
+issue's.
 """
 
 from __future__ import annotations
@@ -136,9 +135,6 @@ def test_the_sit_goal_succeeds_over_three_seeds(shot):
         assert s.reached[0]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15, open: interaction model v1 lies down on none of 3 seeds here "
-                                       "(1 of 3 with the navigation model's light smoothing): it sits on the sofa, "
-                                       "pelvis 3 cm above the seat, head 34-40 cm above it (the bar: 25 cm)")
 def test_the_lie_goal_succeeds_over_three_seeds(shot):
     from scenic_usd.eval.interaction import body_points
     from scenic_usd.model.interaction import lying_frames, settled

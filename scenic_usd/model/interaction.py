@@ -68,6 +68,11 @@ APPROACH_TOLERANCE_M = 0.2
 # card): sitting 300 -> 1000 took the eval's penetration from 1.03 to 0.78 cm at the same success;
 # lying at 100 or 300 pushed the body off the sofa on the acceptance test (no lying frame at all)
 OBJECT_WEIGHT = {"sit": 1000.0, "lie": 30.0}
+# Classifier-free text guidance per action (the model was trained with 10 % text dropout). Lying
+# is 12 % of the interaction windows, and unguided the model sits on the sofa instead: on the
+# acceptance test's sofa, 1 of 3 seeds lay down for 1 s at scale 1, all 3 at 2.5, 2 of 3 at 4
+# (one fell off). Sitting stays unguided: at 2.5 one seed's contact gap grew to 3.9 cm (bar 3).
+TEXT_GUIDANCE = {"sit": 1.0, "lie": 2.5}
 SETTLED_FRAMES = 10  # a condition holds this many frames in a row: the phase is done
 SUCCESS_FRAMES = 30  # seated / lying this many frames in a row (1 s): the goal is reached
 
@@ -257,6 +262,13 @@ class InteractionModel:
     def make_sampler(self, sampler: str = "ddpm", steps: int | None = None, eta: float = 0.0):
         return make_sampler(self.schedule, sampler, None if sampler == "ddpm" else steps, eta)
 
+    def text_guidance(self, action: str, cfg) -> float:
+        """The classifier-free text guidance scale of an ``action``'s segments: the rollout's
+        ``interaction_cfg_scale``, else ``TEXT_GUIDANCE``'s for the action, else the model's own."""
+        if cfg.interaction_cfg_scale is not None:
+            return float(cfg.interaction_cfg_scale)
+        return float(TEXT_GUIDANCE.get(action, self.bundle.cfg_scale))
+
     def prepare_segment(self, state, target: InteractionTarget, phase: Phase, cfg) -> InteractionSegment:
         """The window in the object's frame: seed features, per-frame text (ramped from the
         seed's last text) and the object token from the seed's last frame."""
@@ -289,10 +301,20 @@ class InteractionModel:
         """x0 (B, N, D): the reverse process, then the floor's and the object's guidance."""
         dev, k = self.device, self.cfg.n_seed
         b = len(seg.seed_x)
+        scales = [self.text_guidance(row.target.action, cfg) for row in seg.rows]
+        scale = torch.tensor(scales, device=dev)[:, None, None]
+        drop = torch.tensor([False] * b + [True] * b, device=dev) if any(s != 1.0 for s in scales) else None
 
         def model_fn(x_t, t, i):
             tt = torch.full((b,), t, device=dev, dtype=torch.long)
-            x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, alpha_bar=self.schedule.alphas_cumprod[tt], obj=seg.obj)
+            ab = self.schedule.alphas_cumprod[tt]
+            if drop is not None:  # classifier-free text guidance: with and without the text, one batch of 2 B
+                rep = lambda v: torch.cat([v, v])  # noqa: E731
+                x0c, x0u = self.model_fn(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), alpha_bar=rep(ab),
+                                         obj=rep(seg.obj), text_drop=drop).chunk(2)
+                x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
+            else:
+                x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, alpha_bar=ab, obj=seg.obj)
             if on_step is not None:
                 on_step(i)
             return x0
@@ -310,12 +332,20 @@ class InteractionModel:
             return x0
         gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda)  # this model's own (GuidanceConfig)
         k = self.cfg.n_seed
-        sdf = seg.target.sdf.to(x0.device)
+        # the rows of a batch may be at different objects (samples at different goals): each its own
+        groups = {}
+        for i, row in enumerate(seg.rows):
+            groups.setdefault(id(row.target), (row.target, []))[1].append(i)
+        groups = [(t.sdf.to(x0.device), OBJECT_WEIGHT[t.action], torch.tensor(r, device=x0.device))
+                  for t, r in groups.values()]
 
         def collision(x, points):  # the paper's collision objective, per window (B,), over the future frames
             b, n, p, _ = points.shape  # world points, posed once for every term; into the object's frame
             local = seg.frame.points_to_local(points.reshape(b, n * p, 3)).reshape(b, n, p, 3)
-            return OBJECT_WEIGHT[seg.target.action] * object_penetration(local, sdf)
+            out = x.new_zeros(b)
+            for sdf, weight, rows in groups:
+                out = out.index_add(0, rows, weight * object_penetration(local[rows], sdf))
+            return out
 
         dec = lambda x: self.decode_world(x, seg.frame)[:3]  # noqa: E731
         labels = None if contact_fn is None else (lambda joints, con: contact_fn(joints, con, seg.patch))

@@ -107,6 +107,7 @@ class RolloutConfig:
     reach_m: float | None = None  # sub-goal spacing; None: from the bundle, per text
     heading_tolerance_deg: float = 45.0
     cfg_scale: float | None = None  # classifier-free text guidance; None: the model's own default (1: off)
+    interaction_cfg_scale: float | None = None  # the same for the sit / lie model; None: its own default
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     foot_cleanup: bool = True  # contact hysteresis + foot pinning on the finished motion
     blend_frames: int = BLEND_FRAMES
