@@ -78,6 +78,8 @@ class HeightPatch:
     the raster repeat the border.
     """
 
+    _grid = None  # (image, centre, 1 / half extent) for grid_sample, made on the first ``sample``
+
     def __init__(self, heights: torch.Tensor, cell, center=None):
         heights = torch.as_tensor(heights)
         if heights.dim() == 2:
@@ -89,7 +91,6 @@ class HeightPatch:
         if center is None:
             center = torch.zeros(b, 2, device=dev)
         self.center = torch.as_tensor(center, dtype=torch.float32, device=dev).reshape(-1, 2).expand(b, 2)
-        self._grid = None  # (image, centre, 1 / half extent) for grid_sample, made on first use
 
     def __len__(self) -> int:
         return self.heights.shape[0]
