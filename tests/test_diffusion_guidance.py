@@ -151,8 +151,9 @@ def test_sit_and_lie_segments_are_smoothed_with_their_own_lambda(monkeypatch):
     seen = []
     monkeypatch.setattr(G, "guide_x0", lambda x0, dec, height, feet, cfg, **kw: seen.append(cfg) or x0)
     me = SimpleNamespace(cfg=SimpleNamespace(n_seed=10))
-    seg = SimpleNamespace(target=SimpleNamespace(sdf=torch.zeros(1), action="sit"), patch=SimpleNamespace(sample=None),
-                          frame=None)
+    target = SimpleNamespace(sdf=torch.zeros(1), action="sit")
+    seg = SimpleNamespace(target=target, patch=SimpleNamespace(sample=None), frame=None,
+                          rows=[SimpleNamespace(target=target)])
     cfg = G.GuidanceConfig()
     InteractionModel.guide(me, seg, torch.zeros(1, 40, 139), cfg)
     assert seen[0].smooth_lambda == cfg.interaction_smooth_lambda == 400.0
