@@ -14,7 +14,11 @@ with positions in metres and one frame as the time unit:
   ``foot_heights``); mean of squared velocity + squared height error over contact feet.
 * penetration: body points (joints and proxy surface points) below the surface:
   mean of ``relu(h(x, y) - z)^2`` where the depth is at most ``max_depth`` (0.5 m; deeper points
-  are taken to be under another storey, as ``SurfaceField.penetration_depth`` does).
+  are taken to be under another storey, as ``SurfaceField.penetration_depth`` does). Only the
+  points within ``active_margin`` (10 cm) above the surface in the smoothed x0 are posed at each
+  step (``ActivePoints``: a walking body's soles, not its head): on the sample stages' 56
+  segments the guided motion's terms were those of posing all 300 points to 5 digits, at 0.7 of
+  the cost.
 * smoothness: mean squared joint acceleration (second differences over frames, including the
   last seed frames so the junction is smooth).
 * goal (only for a segment that arrives at a goal, ``goal_fn``): squared horizontal distance
