@@ -152,8 +152,9 @@ class ActivePoints:
     def near_surface(cls, points: torch.Tensor, height_fn, first: int, margin: float, max_depth: float
                      ) -> "ActivePoints":
         """The points (B, N, P, 3) of frames ``first:`` that are less than ``margin`` above the
-        surface (and not under another storey): the only ones whose penetration the guidance's
-        few small steps can change. A walking body's soles, not its head."""
+        surface (and not under another storey): a walking body's soles, not its head. Points
+        higher up do not reach the surface in the guidance's small steps (its test and the
+        sample stages' segments check that the guided result is that of all points)."""
         b, n, p, _ = points.shape
         depth = height_fn(points[..., :2]) - points[..., 2]
         near = (depth > -margin) & (depth <= max_depth + margin)
