@@ -209,11 +209,12 @@ class Adam:
 
 
 @lru_cache(maxsize=16)
-def _smoother(n: int, n_fixed: int, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _smoother(n: int, n_fixed: int, lam: float, dtype=torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
+    # solved in float64 once, applied in the input's precision (the projection runs every Adam step)
     d = torch.diff(torch.eye(n, dtype=torch.float64), n=2, dim=0)
     q = lam * d.T @ d
     a = torch.eye(n, dtype=torch.float64) + q
-    return torch.linalg.inv(a[n_fixed:, n_fixed:]), q[n_fixed:, :n_fixed]
+    return torch.linalg.inv(a[n_fixed:, n_fixed:]).to(dtype), q[n_fixed:, :n_fixed].to(dtype)
 
 
 def temporal_smooth(x: torch.Tensor, n_fixed: int, lam: float, dims: int | None = None) -> torch.Tensor:
@@ -225,11 +226,11 @@ def temporal_smooth(x: torch.Tensor, n_fixed: int, lam: float, dims: int | None 
     if lam <= 0 or n - n_fixed < 1 or n < 3:
         return x
     dims = x.shape[2] if dims is None else dims
-    inv, q_fixed = _smoother(n, n_fixed, float(lam))
-    y = x[..., :dims].double()
-    free = inv @ (y[:, n_fixed:] - q_fixed @ y[:, :n_fixed])
+    inv, q_fixed = _smoother(n, n_fixed, float(lam), x.dtype)
+    y = x[..., :dims]
+    free = inv.to(x.device) @ (y[:, n_fixed:] - q_fixed.to(x.device) @ y[:, :n_fixed])
     out = x.clone()
-    out[:, n_fixed:, :dims] = free.to(x.dtype)
+    out[:, n_fixed:, :dims] = free
     return out
 
 
