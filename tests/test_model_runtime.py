@@ -176,3 +176,25 @@ def test_compile_matches_eager(bare):
         with torch.inference_mode():
             ref = bare(**kw)
         assert (rt(**kw) - ref).abs().max().item() <= TOLERANCE
+
+
+def test_text_guided_mixes_the_passes_row_by_row():
+    """text_guided: scale 1 everywhere is the plain call; otherwise x0_u + s (x0_c - x0_u) on
+    the frames after the seed, each row with its own scale, the fixed inputs doubled once."""
+    from scenic_usd.model.runtime import text_guided
+
+    def fake(x_t, t, seed, text, goal=None, alpha_bar=None, text_drop=None):
+        dropped = torch.zeros(len(x_t)) if text_drop is None else text_drop.float()
+        return x_t * 2 + (1 - dropped)[:, None, None] * text.mean(-1, keepdim=True) + goal[:, None, :1]
+
+    g = torch.Generator().manual_seed(0)
+    x, seed = torch.randn(2, 6, 3, generator=g), torch.randn(2, 2, 3, generator=g)
+    text, goal = torch.randn(2, 6, 4, generator=g), torch.randn(2, 5, generator=g)
+    t, ab = torch.tensor([3, 3]), torch.tensor([0.5, 0.5])
+    plain = fake(x, t, seed, text, goal=goal, alpha_bar=ab)
+    torch.testing.assert_close(text_guided(fake, 1.0, seed, text, goal=goal)(x, t, alpha_bar=ab), plain)
+    out = text_guided(fake, [1.0, 3.0], seed, text, goal=goal)(x, t, alpha_bar=ab)
+    uncond = x * 2 + goal[:, None, :1]
+    expect = uncond + torch.tensor([1.0, 3.0])[:, None, None] * (plain - uncond)
+    torch.testing.assert_close(out[:, 2:], expect[:, 2:])
+    torch.testing.assert_close(out[:, :2], seed)

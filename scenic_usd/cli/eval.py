@@ -32,12 +32,12 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
     [(name, kind, model path, guidance overrides)]. After a model, ``?FIELD=VALUE&...`` sets
     ``GuidanceConfig`` fields for that method alone (a before / after pair in one run); the
     model ``scenic`` is --model or the shipped one."""
-    from dataclasses import fields
+    from dataclasses import asdict
 
     from scenic_usd.diffusion.guidance import GuidanceConfig
     from scenic_usd.generate import DEFAULT_MODEL
 
-    known = {f.name: f.type for f in fields(GuidanceConfig)}
+    known = {name: type(value) for name, value in asdict(GuidanceConfig()).items()}  # each field's type
     out = []
     for item in (s.strip() for s in spec.split(",")):
         if not item:
@@ -51,7 +51,7 @@ def parse_methods(spec: str, default_model: str | None) -> list[tuple[str, str, 
                 if key not in known or not eq:
                     raise InputError("--methods", f"{item!r}: {pair!r} is not FIELD=VALUE of a guidance field "
                                                   f"({', '.join(known)})")
-                kind = bool if known[key] in (bool, "bool") else int if known[key] in (int, "int") else float
+                kind = known[key]
                 try:
                     overrides[key] = (value.lower() in ("1", "true", "yes", "on")) if kind is bool else kind(value)
                 except ValueError:
@@ -171,7 +171,9 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
         if kind == "gt":
             built.append(P.ground_truth_method())
         elif kind == "model":
-            pipe = pipes.get(path) or pipes.setdefault(path, ScenicPipeline.from_pretrained(path))
+            if path not in pipes:
+                pipes[path] = ScenicPipeline.from_pretrained(path)
+            pipe = pipes[path]
             rc = replace(rollout, guidance=replace(rollout.guidance, **overrides)) if overrides else rollout
             built.append(P.rollout_method(name, lambda *a, pipe=pipe, rc=rc, **kw: pipe(*a, config=rc, **kw),
                                           batched=lambda *a, pipe=pipe, rc=rc, **kw: pipe.rollouts(*a, config=rc, **kw)))

@@ -47,6 +47,7 @@ from scenic_usd.model.bundle import ModelBundle
 from scenic_usd.model.denoiser import Denoiser
 from scenic_usd.model.features import Frame, pack_features, to_canonical
 from scenic_usd.model.objects import ObjectShape, basis_points, object_features, object_shape, stack_shapes
+from scenic_usd.model.runtime import text_guided
 from scenic_usd.model.scene import HeightPatch
 from scenic_usd.model.text import TextBlendState, blend_text_sequence
 
@@ -301,20 +302,13 @@ class InteractionModel:
         """x0 (B, N, D): the reverse process, then the floor's and the object's guidance."""
         dev, k = self.device, self.cfg.n_seed
         b = len(seg.seed_x)
-        scales = [self.text_guidance(row.target.action, cfg) for row in seg.rows]
-        scale = torch.tensor(scales, device=dev)[:, None, None]
-        drop = torch.tensor([False] * b + [True] * b, device=dev) if any(s != 1.0 for s in scales) else None
+        # each row its own action's text guidance (a batch may hold sit and lie segments)
+        call = text_guided(self.model_fn, [self.text_guidance(row.target.action, cfg) for row in seg.rows],
+                           seg.seed_x, seg.text, obj=seg.obj)
 
         def model_fn(x_t, t, i):
             tt = torch.full((b,), t, device=dev, dtype=torch.long)
-            ab = self.schedule.alphas_cumprod[tt]
-            if drop is not None:  # classifier-free text guidance: with and without the text, one batch of 2 B
-                rep = lambda v: torch.cat([v, v])  # noqa: E731
-                x0c, x0u = self.model_fn(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), alpha_bar=rep(ab),
-                                         obj=rep(seg.obj), text_drop=drop).chunk(2)
-                x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
-            else:
-                x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, alpha_bar=ab, obj=seg.obj)
+            x0 = call(x_t, tt, alpha_bar=self.schedule.alphas_cumprod[tt])
             if on_step is not None:
                 on_step(i)
             return x0

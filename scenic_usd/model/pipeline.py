@@ -79,6 +79,7 @@ from scenic_usd.model.features import (
     unpack_features,
     wrap_angle,
 )
+from scenic_usd.model.runtime import text_guided
 from scenic_usd.model.scene import STEP_UP, HeightPatch, root_path, scene_features, straight_path
 from scenic_usd.model.seed import arms_down_seed, place_seed
 from scenic_usd.model.text import BLEND_FRAMES, TextBlendState, TextConditioner, blend_text_sequence
@@ -464,9 +465,7 @@ class ScenicPipeline:
         generator per row): the reverse process, then the final-step guidance."""
         dev, k = self.device, self.cfg.n_seed
         b = len(seg.seed_x)
-        scale = self.cfg_scale(cfg)
-        cfg_on = scale != 1.0
-        drop = torch.tensor([False] * b + [True] * b, device=dev) if cfg_on else None
+        call = text_guided(self.model_fn, self.cfg_scale(cfg), seg.seed_x, seg.text, goal=seg.goal_vec)
         seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
         # a frame's scene tokens depend on its own root only: the seed's are read once
         seed_scene = scene_features(*seed_path, seg.frame, seg.patch) if self.cfg.scene_embedding else None
@@ -478,13 +477,7 @@ class ScenicPipeline:
             if seed_scene is not None:
                 future = scene_features(seg.path[0][:, k:], seg.path[1][:, k:], seg.frame, seg.patch)
                 scene = torch.cat([seed_scene, future], 1)
-            if cfg_on:  # conditional and unconditional in one batch of 2 B
-                rep = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
-                x0c, x0u = self.model_fn(rep(x_t), rep(tt), rep(seg.seed_x), rep(seg.text), rep(scene),
-                                      rep(seg.goal_vec), text_drop=drop, alpha_bar=rep(ab)).chunk(2)
-                x0 = torch.cat([seg.seed_x, (x0u + scale * (x0c - x0u))[:, k:]], 1)
-            else:
-                x0 = self.model_fn(x_t, tt, seg.seed_x, seg.text, scene, seg.goal_vec, alpha_bar=ab)
+            x0 = call(x_t, tt, scene=scene, alpha_bar=ab)
             rp, hd = root_path(x0, self.normalizer)
             seg.path = [torch.cat([seed_path[0], rp[:, k:]], 1), torch.cat([seed_path[1], hd[:, k:]], 1)]
             if on_step is not None:

@@ -79,6 +79,31 @@ OPSET = 18
 FORMAT = "scenic-usd-onnx-1"  # part of the cache key: bump when the exported wrapper changes
 
 
+# ----------------------------------------------------------------------------- text guidance
+def text_guided(model_fn, scale, seed: torch.Tensor, text: torch.Tensor, **fixed):
+    """A denoiser call ``call(x_t, t, **per_step) -> x0`` for one segment (or batch), with
+    classifier-free text guidance: the conditional and the unconditional (text dropped) pass
+    in one batch of 2 B, x0 = x0_u + scale (x0_c - x0_u) on the frames after the seed (the seed
+    frames are ``seed``). ``scale``: a number or one per row (B,); where every scale is 1 the
+    call is a plain one. ``fixed``: the inputs that stay the same over the denoising steps
+    (the goal, the object), doubled here once rather than at every step."""
+    b, k = seed.shape[:2]
+    scales = torch.as_tensor(scale, dtype=seed.dtype, device=seed.device).reshape(-1)
+    if bool((scales == 1.0).all()):
+        return lambda x_t, t, **step: model_fn(x_t, t, seed, text, **fixed, **step)
+    both = lambda v: None if v is None else torch.cat([v, v])  # noqa: E731
+    seed2, text2, fixed2 = both(seed), both(text), {name: both(v) for name, v in fixed.items()}
+    drop = torch.tensor([False] * b + [True] * b, device=seed.device)
+    w = scales.expand(b)[:, None, None]
+
+    def call(x_t, t, **step):
+        x0c, x0u = model_fn(both(x_t), both(t), seed2, text2, **fixed2, **{n: both(v) for n, v in step.items()},
+                            text_drop=drop).chunk(2)
+        return torch.cat([seed, (x0u + w * (x0c - x0u))[:, k:]], 1)
+
+    return call
+
+
 # ----------------------------------------------------------------------------- the runtimes
 class EagerRuntime:
     """The model itself under ``torch.inference_mode``."""
