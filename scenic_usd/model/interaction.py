@@ -228,6 +228,9 @@ class InteractionSegment:
 
 
 def stack_interaction(segs: list[InteractionSegment]) -> InteractionSegment:
+    """Segments as one batch. The batch's own target, phase and text name are its first row's:
+    whatever differs by row (the object's SDF and weight, the text guidance) is read from
+    ``rows``, as ``InteractionModel.denoise`` and ``guide`` do."""
     if len(segs) == 1:
         return segs[0]
     cat = lambda name: torch.cat([getattr(s, name) for s in segs])  # noqa: E731
