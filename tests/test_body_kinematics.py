@@ -124,3 +124,23 @@ def test_level_batched_fk_matches_joint_by_joint_with_gradients():
     (pa * w).sum().backward()
     (pb * w).sum().backward()
     assert torch.allclose(rot_a.grad, rot_b.grad, atol=1e-10)
+
+
+def test_closed_form_backward_matches_autograd_through_the_chain():
+    """The adjoint of ``_RigidChain`` (subtree sums) against autograd through the joint-by-joint
+    reference, with gradients on positions and global rotations, a root broadcast over frames
+    and a batch; exact for rotations (it uses R^T = R^-1)."""
+    g = torch.Generator().manual_seed(5)
+    rot = axis_angle_to_matrix(torch.randn(2, 4, 22, 3, generator=g, dtype=torch.float64))
+    root = torch.randn(2, 1, 3, generator=g, dtype=torch.float64)
+    w_pos = torch.randn(2, 4, 22, 3, generator=g, dtype=torch.float64)
+    w_rot = torch.randn(2, 4, 22, 3, 3, generator=g, dtype=torch.float64)
+    grads = []
+    for fk in (forward_kinematics, _fk_joint_by_joint):
+        r, p = rot.clone().requires_grad_(True), root.clone().requires_grad_(True)
+        pos, grot = fk(p if fk is forward_kinematics else p.expand(-1, 4, -1), r)
+        ((pos * w_pos).sum() + (grot * w_rot).sum()).backward()
+        grads.append((r.grad, p.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(grads[0][1], grads[1][1], atol=1e-10, rtol=1e-10)
+    assert grads[0][1].shape == (2, 1, 3)

@@ -206,3 +206,45 @@ def test_the_penetration_term_on_the_points_near_the_surface_is_the_whole_term()
     after = [guidance_losses(o, decode, patch.sample, feet, contact, GuidanceConfig(), first=N_SEED) for o in outs]
     for key in ("contact", "penetration", "smoothness"):
         torch.testing.assert_close(after[1][key], after[0][key], rtol=0.05, atol=1e-7)
+
+
+def test_closed_form_terms_match_their_definitions_and_autograd():
+    """``_PhysicsTerms`` (values and gradients written out) against autograd through the loss
+    definitions, on a batch of two windows over a stepped surface, with all points and with the
+    active set, in float64."""
+    from scenic_usd.body.skeleton import FOOT_JOINTS
+    from scenic_usd.diffusion.guidance import (ActivePoints, _PhysicsTerms, foot_contact_loss, penetration_loss,
+                                               smoothness_loss)
+
+    g = torch.Generator().manual_seed(1)
+    b, n, p, first = 2, 14, 30, 3
+    heights = torch.zeros(2, 32, 32, dtype=torch.float64)
+    heights[:, :, 16:] = 0.06
+    patch = HeightPatch(heights, 0.05)
+    patch.heights = patch.heights.double()
+    joints = (0.3 * torch.randn(b, n, N_JOINTS, 3, generator=g, dtype=torch.float64)).cumsum(1) * 0.1
+    joints[..., 2] = joints[..., 2].abs() * 0.2
+    points = 0.4 * torch.rand(b, n, p, 3, generator=g, dtype=torch.float64) - 0.2
+    points[..., 2] = 0.1 * torch.randn(b, n, p, generator=g, dtype=torch.float64)
+    contact = (torch.rand(b, n, 4, generator=g) > 0.4).double()
+    feet_h = body_constants()["foot_heights"].double()
+    upstream = torch.tensor([3.0, 2.0, 50.0], dtype=torch.float64)
+    with torch.no_grad():
+        active = ActivePoints.near_surface(points, patch.sample, first, 0.1, 0.5)
+    picked = lambda pts: pts.flatten(1, 2).gather(1, active.index[..., None].expand(-1, -1, 3))  # noqa: E731
+    for act in (None, active):
+        grads = []
+        for closed in (True, False):
+            j, pts = joints.clone().requires_grad_(True), points.clone().requires_grad_(True)
+            given = pts if act is None else picked(pts)
+            if closed:
+                terms = _PhysicsTerms.apply(j, given, contact, feet_h, patch.sample, 0.5, first, act)
+            else:
+                terms = (foot_contact_loss(j[:, first:, list(FOOT_JOINTS)], contact[:, first:], patch.sample, feet_h),
+                         penetration_loss(given if act is not None else given[:, first:], patch.sample, 0.5, act),
+                         smoothness_loss(j[:, first - 2:]))
+            sum(w * t.sum() for w, t in zip(upstream, terms)).backward()
+            grads.append((torch.stack(terms), j.grad, pts.grad))
+        assert float(grads[1][0][1].detach().sum()) > 0  # some points are below the surface
+        for got, want in zip(*grads):
+            torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-9)  # the slope: closed form vs grid_sample

@@ -48,3 +48,22 @@ def test_ego_points_layout():
     grid = pts.reshape(EGO_N, EGO_N, 2)
     assert grid[-1, 0, 1] > 0.5 and grid[0, 0, 1] < -0.5  # i runs back to front along +Y
     assert grid[0, -1, 0] < -0.5 and grid[0, 0, 0] > 0.5  # j runs right (+X) to left (-X)
+
+
+def test_sample_with_slope_is_sample_and_its_gradient():
+    """The closed-form bilinear lookup and slope against ``sample`` (grid_sample) and autograd
+    through it: rectangular and square patches, two rows with their own cell and centre, points
+    inside and beyond the border (where the slope is zero)."""
+    g = torch.Generator().manual_seed(0)
+    for hw in ((32, 32), (16, 9)):
+        patch = HeightPatch(torch.randn((2,) + hw, generator=g), torch.tensor([0.05, 0.1]),
+                            torch.tensor([[0.3, -0.2], [1.0, 2.0]]))
+        xy = (torch.rand(2, 50, 7, 2, generator=g) - 0.5) * 2.5 + patch.center[:, None, None]
+        q = xy.clone().requires_grad_(True)
+        want = patch.sample(q)
+        want.sum().backward()
+        height, slope = patch.sample_with_slope(xy)
+        assert height.shape == want.shape and slope.shape == xy.shape
+        torch.testing.assert_close(height, want, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(slope, q.grad, rtol=1e-4, atol=1e-3)
+        assert bool((q.grad == 0).any()) and bool((slope.abs().sum(-1) > 0).any())  # both sides of the border

@@ -30,6 +30,97 @@ def _jumps(parents: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
     return tuple(steps)
 
 
+@functools.lru_cache(maxsize=8)
+def _tree_matrices(parents: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(J, J) float64 0/1 matrices: ``subtree[i, d]`` = 1 where d is i or below it, ``children[i,
+    c]`` = 1 where c's parent is i. A product with them sums over a subtree or a joint's children."""
+    j = len(parents)
+    subtree, children = torch.zeros(j, j, dtype=torch.float64), torch.zeros(j, j, dtype=torch.float64)
+    for d in range(j):
+        children[parents[d], d] = 1.0 if d > 0 else 0.0
+        a = d
+        while a >= 0:
+            subtree[a, d] = 1.0
+            a = parents[a] if a > 0 else -1
+    return subtree, children
+
+
+def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...]) -> torch.Tensor:
+    """The forward pass (``forward_kinematics``' doc) by pointer jumping on 3 x 4 transforms laid
+    out entry-major: returns ``m[i, k, ..., joint]`` (3, 4, *batch, J + 1), the global transforms
+    with the joints last (joint J: the identity that finished joints point to). A product of two
+    transforms is then a broadcast multiply and a sum over whole rows of joints: 3-5x faster on a
+    CPU than a batched matmul of hundreds of 3 x 3 matrices (each a separate small GEMM)."""
+    # numpy's shape arithmetic: torch.broadcast_shapes imports torch._refs (a second, once a process)
+    batch = tuple(np.broadcast_shapes(tuple(root_pos.shape[:-1]), tuple(local_rot.shape[:-3]),
+                                      tuple(offsets.shape[:-2])))
+    j, nb = local_rot.shape[-3], len(batch)
+    m = local_rot.new_zeros((3, 4) + batch + (j + 1,))
+    m[:, :3, ..., :j] = local_rot.expand(batch + (j, 3, 3)).permute(nb + 1, nb + 2, *range(nb), nb)
+    m[:, 3, ..., 0] = root_pos.expand(batch + (3,)).movedim(-1, 0)
+    m[:, 3, ..., 1:j] = offsets[..., 1:, :].to(local_rot).expand(batch + (j - 1, 3)).movedim(-1, 0)
+    m[:, :3, ..., j] = torch.eye(3, dtype=m.dtype, device=m.device).reshape((3, 3) + (1,) * nb)
+    for anc in _jumps(parents):
+        up = m.index_select(-1, anc.to(m.device))
+        r = (up[:, :3, None] * m[None]).sum(1)  # (R_a, t_a) o (R, t) = (R_a R, R_a t + t_a)
+        r[:, 3] += up[:, 3]
+        m = r
+    return m
+
+
+def _unpack(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``_chain_soa``'s layout -> (positions (..., J, 3), rotations (..., J, 3, 3))."""
+    nb = m.dim() - 3
+    return (m[:, 3, ..., :-1].movedim(0, -1).contiguous(),
+            m[:, :3, ..., :-1].permute(*range(2, 2 + nb), 2 + nb, 0, 1).contiguous())
+
+
+def _sum_over(mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """x (..., J) -> (..., J): out[..., i] = sum_d mat[i, d] x[..., d], as one GEMM."""
+    return (x.reshape(-1, x.shape[-1]) @ mat.T.to(x)).reshape(x.shape)
+
+
+class _RigidChain(torch.autograd.Function):
+    """``_chain_soa`` with its adjoint in closed form: a dozen elementwise products and subtree
+    sums instead of a backward pass through every jump's products (the final-step guidance runs
+    this backward 20 times a segment).
+
+    With upstream gradients P^ (joint positions) and G^ (global rotations), and R_j the global
+    rotations: the position adjoint of joint i is the subtree sum sum_{d below or at i} P^_d; with
+    E_d = G^_d + sum_{children c of d} (subtree sum at c) o_c^T, the global-rotation adjoint of i is
+    (sum_{d below or at i} E_d R_d^T) R_i, because the chain from i to d is R_i^T R_d; and the local
+    rotation's is R_parent^T times that. R^T = R^-1 is where orthonormal ``local_rot`` is assumed."""
+
+    @staticmethod
+    def forward(ctx, root_pos, local_rot, offsets, parents):
+        m = _chain_soa(root_pos, local_rot, offsets, parents)
+        ctx.save_for_backward(offsets, m)
+        ctx.set_materialize_grads(False)  # an unused output's gradient arrives as None, not zeros
+        ctx.parents, ctx.shapes = parents, (root_pos.shape, local_rot.shape)
+        return _unpack(m)
+
+    @staticmethod
+    def backward(ctx, g_pos, g_rot):
+        offsets, m = ctx.saved_tensors
+        subtree, children = _tree_matrices(ctx.parents)
+        nb, j = m.dim() - 3, m.shape[-1] - 1
+        rot = m[:, :3, ..., :j]  # (3, 3, *batch, J)
+        if g_pos is None:
+            g_pos = m.new_zeros(m.shape[2:-1] + (j, 3))
+        pos_adj = _sum_over(subtree, g_pos.movedim(-1, 0))  # (3, *batch, J)
+        off = offsets.to(m).expand(m.shape[2:-1] + (j, 3)).movedim(-1, 0)  # (3, *batch, J)
+        e = _sum_over(children, pos_adj[:, None] * off[None])  # sum over children of P_c o_c^T
+        if g_rot is not None:
+            e = e + g_rot.permute(nb + 1, nb + 2, *range(nb), nb)
+        s = _sum_over(subtree, (e[:, None] * rot[None]).sum(2))  # sum_d E_d R_d^T, (3, 3, *batch, J)
+        sr = (s[:, :, None] * rot[None]).sum(1)  # ... R_i
+        parent = m[:, :3].index_select(-1, torch.tensor((j,) + ctx.parents[1:], device=m.device))  # root: identity
+        local = (parent[:, :, None] * sr[:, None]).sum(0)  # R_parent^T (...)
+        root_shape, rot_shape = ctx.shapes
+        return (pos_adj[..., 0].movedim(0, -1).sum_to_size(root_shape),
+                local.permute(*range(2, 2 + nb), 2 + nb, 0, 1).sum_to_size(rot_shape), None, None)
+
+
 @numpy_in_out
 def forward_kinematics(
     root_pos: torch.Tensor,
@@ -45,25 +136,18 @@ def forward_kinematics(
     Returns (global_pos (..., J, 3), global_rot (..., J, 3, 3)):
     R_j = R_parent @ local_j and p_j = p_parent + R_parent @ offset_j.
 
-    Computed by pointer jumping on 3 x 4 affine transforms (``_jumps``): every joint composes
-    with an ancestor at once, 3 batched products for SMPL22 instead of one per tree level (7)
-    or joint (21). The products are what the per-step cost of the test-time guidance (a
-    backward pass through this, 20 times a segment) is made of.
+    Computed by pointer jumping on 3 x 4 affine transforms (``_jumps``, ``_chain_soa``): every joint
+    composes with an ancestor at once, 3 batched products for SMPL22 instead of one per tree
+    level (7) or joint (21). The backward is in closed form (``_RigidChain``) and assumes that
+    ``local_rot`` are rotations (orthonormal), as every rotation representation's matrices are;
+    offsets that need a gradient take autograd's way through the products instead.
     """
     if offsets is None:
         offsets = torch.tensor(skeleton.offsets, dtype=local_rot.dtype, device=local_rot.device)
-    # numpy's shape arithmetic: torch.broadcast_shapes imports torch._refs (a second, once a process)
-    batch = tuple(np.broadcast_shapes(tuple(root_pos.shape[:-1]), tuple(local_rot.shape[:-3]),
-                                      tuple(offsets.shape[:-2])))
-    j = local_rot.shape[-3]
-    t = torch.cat([root_pos[..., None, :].expand(batch + (1, 3)), offsets[..., 1:, :].expand(batch + (j - 1, 3))], -2)
-    m = torch.cat([torch.cat([local_rot.expand(batch + (j, 3, 3)), t[..., None]], -1),
-                   torch.eye(3, 4, dtype=local_rot.dtype, device=local_rot.device).expand(batch + (1, 3, 4))], -3)
-    for anc in _jumps(tuple(skeleton.parents)):
-        up = m.index_select(-3, anc.to(m.device))
-        r = up[..., :3] @ m  # (R_a, t_a) o (R, t) = (R_a R, R_a t + t_a)
-        m = torch.cat([r[..., :3], r[..., 3:] + up[..., 3:]], -1)
-    return m[..., :j, :, 3].contiguous(), m[..., :j, :, :3].contiguous()
+    parents = tuple(skeleton.parents)
+    if offsets.requires_grad or not (root_pos.requires_grad or local_rot.requires_grad) or not torch.is_grad_enabled():
+        return _unpack(_chain_soa(root_pos, local_rot, offsets, parents))
+    return _RigidChain.apply(root_pos, local_rot, offsets, parents)
 
 
 @numpy_in_out

@@ -208,14 +208,17 @@ def pose_points_at(
     body's soles, not its head): posing those alone is a fraction of posing all of them."""
     b, n, j = global_rot.shape[:3]
     p = points_local.shape[0]
-    index = index.to(global_rot.device)
+    dev = global_rot.device
+    index = index.to(dev)
     point = index % p
-    slot = (index // p) * j + joint_idx.to(global_rot.device)[point]  # (B, M): the frame's joint
-    rows = torch.arange(b, device=global_rot.device)[:, None]
-    rot = global_rot.reshape(b, n * j, 3, 3)[rows, slot]
-    pos = global_pos.reshape(b, n * j, 3)[rows, slot]
-    local = points_local.to(global_rot)[point]
-    return (rot @ local[..., None])[..., 0] + pos
+    # each point's joint transform in the flattened (windows x frames x joints) batch: one
+    # index_select (its backward one index_add) instead of a 2-D advanced index
+    slot = ((torch.arange(b, device=dev)[:, None] * n + index // p) * j + joint_idx.to(dev)[point]).reshape(-1)
+    rot = global_rot.reshape(b * n * j, 3, 3).index_select(0, slot)
+    pos = global_pos.reshape(b * n * j, 3).index_select(0, slot)
+    local = points_local.to(global_rot).index_select(0, point.reshape(-1))
+    # R l as a broadcast product: hundreds of 3 x 3 by 3 products are slower as a batched matmul
+    return ((rot * local[:, None, :]).sum(-1) + pos).reshape(b, -1, 3)
 
 
 # --------------------------------------------------------------------------- proxy

@@ -167,22 +167,110 @@ class ActivePoints:
         return cls(order, mask, (n - first) * p)
 
 
+def _height_and_slope(height_fn, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Heights (B, M) and their gradient (B, M, 2) at xy (B, M, 2). A ``HeightPatch.sample`` (any
+    bound ``sample`` whose object has ``sample_with_slope``) gives both in closed form; any other
+    height function is differentiated by one backward through it (each point's height depends
+    on its own xy only)."""
+    closed = getattr(getattr(height_fn, "__self__", None), "sample_with_slope", None)
+    if closed is not None:
+        return closed(xy.detach())
+    with torch.enable_grad():
+        q = xy.detach().requires_grad_(True)
+        h = height_fn(q)
+        (slope,) = torch.autograd.grad(h.sum(), q, allow_unused=True)
+    return h.detach(), (torch.zeros_like(q) if slope is None else slope)
+
+
+@lru_cache(maxsize=4)
+def _foot_index(device) -> torch.Tensor:
+    return torch.tensor(FOOT_JOINTS, device=device)
+
+
+class _PhysicsTerms(torch.autograd.Function):
+    """The contact, penetration and smoothness terms (``foot_contact_loss``,
+    ``penetration_loss``, ``smoothness_loss``: the definitions) with their gradients in closed
+    form: they are sums of squares of differences and of heights, whose derivatives are a few
+    elementwise products (and the surface's slope). Written out, a guidance step's backward
+    skips autograd's walk through ~40 slices, gathers and their zero-filled gradients.
+
+    joints (B, N, J, 3) from two frames before ``first`` (the smoothness term's reach), points
+    (B, M, 3) (``active``'s) or (B, N, P, 3); returns (contact, penetration, smoothness), each (B,)."""
+
+    @staticmethod
+    def forward(ctx, joints, points, contact, foot_heights, height_fn, max_depth: float, first: int, active):
+        b = joints.shape[0]
+        feet = joints[:, first:].index_select(2, _foot_index(joints.device))  # (B, n, 4, 3)
+        pts = points if active is not None else points[:, first:].reshape(b, -1, 3)
+        h, slope = _height_and_slope(height_fn, torch.cat([feet.reshape(b, -1, 3), pts], 1)[..., :2])
+        nf = feet.shape[1] * feet.shape[2]
+        h_feet, s_feet = h[:, :nf].reshape(feet.shape[:-1]), slope[:, :nf].reshape(feet.shape[:-1] + (2,))
+        # contact: velocity of feet in contact on consecutive frames, and their height error
+        w = contact[:, first:].to(feet)
+        step = feet[:, 1:] - feet[:, :-1]
+        wv = w[:, 1:] * w[:, :-1]
+        dz = feet[..., 2] - h_feet - foot_heights.to(feet)
+        denom = w.flatten(1).sum(1).clamp(min=1.0)
+        c = ((wv * step.pow(2).sum(-1)).flatten(1).sum(1) + (w * dz.pow(2)).flatten(1).sum(1)) / denom
+        g_feet = torch.zeros_like(feet)
+        q = 2 * wv[..., None] * step
+        g_feet[:, 1:] += q
+        g_feet[:, :-1] -= q
+        gz = 2 * w * dz
+        g_feet[..., 2] += gz
+        g_feet[..., :2] -= gz[..., None] * s_feet
+        g_feet /= denom[:, None, None, None]
+        # penetration: depth below the surface, up to max_depth (deeper: another storey)
+        depth = h[:, nf:] - pts[..., 2]
+        d = torch.where((depth > 0) & (depth <= max_depth), depth, torch.zeros_like(depth))
+        weight = active.mask / active.count if active is not None else torch.full_like(d, 1.0 / d.shape[1])
+        p = (d.pow(2) * weight).sum(1)
+        gd = 2 * d * weight
+        g_pts = torch.cat([gd[..., None] * slope[:, nf:], -gd[..., None]], -1)
+        # smoothness: squared second differences of all joints over frames
+        lo = max(first - 2, 0)
+        jj = joints[:, lo:]
+        g_joints = torch.zeros_like(joints)
+        if jj.shape[1] >= 3:
+            acc = jj[:, 2:] - 2 * jj[:, 1:-1] + jj[:, :-2]
+            count = acc.shape[1] * acc.shape[2]
+            sm = acc.pow(2).sum(-1).flatten(1).sum(1) / count
+            ga = 2 * acc / count
+            g_joints[:, lo + 2:] += ga
+            g_joints[:, lo + 1:-1] -= 2 * ga
+            g_joints[:, lo:-2] += ga
+        else:
+            sm = joints.new_zeros(b)
+        ctx.save_for_backward(g_feet, g_pts, g_joints)
+        ctx.first, ctx.points_shape, ctx.active = first, points.shape, active is not None
+        return c, p, sm
+
+    @staticmethod
+    def backward(ctx, gc, gp, gs):
+        g_feet, g_pts, g_joints = ctx.saved_tensors
+        grad_joints = g_joints * gs[:, None, None, None]
+        grad_joints[:, ctx.first:].index_add_(2, _foot_index(g_feet.device), g_feet * gc[:, None, None, None])
+        grad_pts = g_pts * gp[:, None, None]
+        if not ctx.active:  # all points: the frames before ``first`` get none
+            full = grad_pts.new_zeros(ctx.points_shape)
+            full[:, ctx.first:] = grad_pts.reshape((grad_pts.shape[0], -1) + tuple(ctx.points_shape[2:]))
+            grad_pts = full
+        return grad_joints, grad_pts, None, None, None, None, None, None
+
+
 def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,
                     goal_fn: Callable | None = None, active: ActivePoints | None = None) -> dict:
     """The losses on x0, each (B,) per window, and their weighted ``total`` summed over the
     batch; ``first`` = first frame included in the contact/penetration terms; ``goal_fn(x0)`` ->
     the goal term per window (e.g. ``goal_loss`` at the arrival frame; 0 for a window that does
     not arrive), or None. ``active``: penetration on those points only (``decode_fn(x,
-    point_index)`` poses just them); the returned ``points`` are then those."""
+    point_index)`` poses just them); the returned ``points`` are then those. The smoothness term
+    reaches two frames before ``first`` (x0 should start there, as ``guide_x0``'s does)."""
     if active is None:
         joints, points, _ = decode_fn(x0)
-        p = penetration_loss(points[:, first:], height_fn, cfg.max_depth)
     else:
         joints, points, _ = decode_fn(x0, active.index)
-        p = penetration_loss(points, height_fn, cfg.max_depth, active)
-    feet = joints[:, first:, list(FOOT_JOINTS)]
-    c = foot_contact_loss(feet, contact[:, first:], height_fn, foot_heights)
-    s = smoothness_loss(joints[:, max(first - 2, 0):])
+    c, p, s = _PhysicsTerms.apply(joints, points, contact, foot_heights, height_fn, cfg.max_depth, first, active)
     g = goal_fn(x0) if goal_fn is not None else x0.new_zeros(x0.shape[0])
     total = (cfg.physics_weight * (c + p) + cfg.smooth_weight * s + cfg.goal_weight * g).sum()
     return {"contact": c, "penetration": p, "smoothness": s, "goal": g, "total": total, "points": points}

@@ -135,6 +135,35 @@ class HeightPatch:
         out = F.grid_sample(image, g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True)
         return out[:, 0, :, 0].reshape((b,) + shape)
 
+    def sample_with_slope(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, ..., 2) world xy -> heights (B, ...) as ``sample`` gives them, and their gradient
+        (B, ..., 2) in closed form (zero beyond the border, where lookups repeat it): the
+        final-step guidance's surface terms need both at every step, and a backward through
+        ``grid_sample`` cost more than this whole lookup."""
+        b = xy.shape[0]
+        shape = xy.shape[1:-1]
+        pts = xy.reshape(b, -1, 2)
+        _, h, w = self.heights.shape
+        size = torch.tensor([w - 1, h - 1], dtype=pts.dtype, device=pts.device)
+        cell = self.cell.to(pts)[:, None, None]
+        u = (pts - self.center.to(pts)[:, None, :]) / cell + 0.5 * size  # pixel coordinates (x: column)
+        inside = ((u >= 0) & (u <= size)).to(pts)
+        u = torch.minimum(u.clamp(min=0), size)
+        i0 = torch.minimum(u.floor(), (size - 1).clamp(min=0))
+        f = u - i0
+        i0 = i0.long()
+        base = i0[..., 1] * w + i0[..., 0]
+        step_x, step_y = int(w > 1), w * int(h > 1)
+        corners = torch.stack([base, base + step_x, base + step_y, base + step_y + step_x], -1)
+        v = self.heights.to(pts).reshape(b, -1).gather(1, corners.reshape(b, -1)).reshape(b, -1, 4)
+        fx, fy = f[..., 0], f[..., 1]
+        top = v[..., 0] + fx * (v[..., 1] - v[..., 0])
+        bottom = v[..., 2] + fx * (v[..., 3] - v[..., 2])
+        height = top + fy * (bottom - top)
+        slope = torch.stack([(1 - fy) * (v[..., 1] - v[..., 0]) + fy * (v[..., 3] - v[..., 2]), bottom - top], -1)
+        slope = slope * inside / cell
+        return height.reshape((b,) + shape), slope.reshape((b,) + shape + (2,))
+
     @classmethod
     def flat(cls, z: float, center=(0.0, 0.0), size: int = 8, cell: float = 1.0) -> "HeightPatch":
         return cls(torch.full((1, size, size), float(z)), cell, torch.tensor([center], dtype=torch.float32))
