@@ -144,3 +144,19 @@ def test_closed_form_backward_matches_autograd_through_the_chain():
     torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-10, rtol=1e-10)
     torch.testing.assert_close(grads[0][1], grads[1][1], atol=1e-10, rtol=1e-10)
     assert grads[0][1].shape == (2, 1, 3)
+
+
+def test_forward_kinematics_with_pullback_is_autograds():
+    from scenic_usd.body.kinematics import forward_kinematics_with_pullback
+
+    g = torch.Generator().manual_seed(6)
+    rot = axis_angle_to_matrix(torch.randn(3, 22, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    root = torch.randn(3, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    w_pos, w_rot = torch.randn(3, 22, 3, generator=g, dtype=torch.float64), torch.randn(3, 22, 3, 3, generator=g, dtype=torch.float64)
+    pos, grot = _fk_joint_by_joint(root, rot)
+    ((pos * w_pos).sum() + (grot * w_rot).sum()).backward()
+    pos2, grot2, pullback = forward_kinematics_with_pullback(root.detach(), rot.detach())
+    torch.testing.assert_close(pos2, pos.detach())
+    g_root, g_rot = pullback(w_pos, w_rot)
+    torch.testing.assert_close(g_root, root.grad)
+    torch.testing.assert_close(g_rot, rot.grad)

@@ -167,3 +167,21 @@ def test_pose_points_at_poses_just_the_chosen_points(proxy):
     index = torch.randint(0, every.shape[1], (b, 17), generator=g)
     picked = pose_points_at(local, owner, rot, pos, index)
     torch.testing.assert_close(picked, torch.gather(every, 1, index[..., None].expand(b, 17, 3)), atol=1e-5, rtol=0)
+
+
+def test_pose_points_at_pullback_is_autograds(proxy):
+    from scenic_usd.body.proxy import pose_points_at, pose_points_at_with_pullback
+
+    g = torch.Generator().manual_seed(4)
+    b, n, j = 2, 5, len(proxy.joints_rest)
+    rot = torch.linalg.qr(torch.randn(b, n, j, 3, 3, generator=g, dtype=torch.float64)).Q.requires_grad_(True)
+    pos = torch.randn(b, n, j, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    local = torch.as_tensor(proxy.points_local, dtype=torch.float64)
+    owner = torch.as_tensor(proxy.point_joint)
+    index = torch.randint(0, n * len(local), (b, 40), generator=g)
+    w = torch.randn(b, 40, 3, generator=g, dtype=torch.float64)
+    (pose_points_at(local, owner, rot, pos, index) * w).sum().backward()
+    posed, pullback = pose_points_at_with_pullback(local, owner, rot.detach(), pos.detach(), index)
+    g_rot, g_pos = pullback(w)
+    torch.testing.assert_close(g_rot, rot.grad)
+    torch.testing.assert_close(g_pos, pos.grad)

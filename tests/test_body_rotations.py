@@ -172,3 +172,15 @@ def test_near_pi():
     m32 = torch.tensor(Rotation.from_rotvec(np.pi * axes).as_matrix(), dtype=torch.float32)
     back = r.quaternion_to_matrix(r.matrix_to_quaternion(m32))
     torch.testing.assert_close(back, m32, atol=1e-6, rtol=0)
+
+
+def test_6d_pullback_is_autograds():
+    """``rotation_6d_to_matrix_with_pullback``'s hand-written adjoint of Gram-Schmidt against
+    autograd, on raw (neither unit nor orthogonal) 6D rows."""
+    g = torch.Generator().manual_seed(0)
+    d6 = torch.randn(5, 7, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(5, 7, 3, 3, generator=g, dtype=torch.float64)
+    (r.rotation_6d_to_matrix(d6) * w).sum().backward()
+    mats, pullback = r.rotation_6d_to_matrix_with_pullback(d6.detach())
+    torch.testing.assert_close(mats, r.rotation_6d_to_matrix(d6.detach()))
+    torch.testing.assert_close(pullback(w), d6.grad)

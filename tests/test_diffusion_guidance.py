@@ -150,9 +150,9 @@ def test_sit_and_lie_segments_are_smoothed_with_their_own_lambda(monkeypatch):
 
     seen = []
     monkeypatch.setattr(G, "guide_x0", lambda x0, dec, height, feet, cfg, **kw: seen.append(cfg) or x0)
-    me = SimpleNamespace(cfg=SimpleNamespace(n_seed=10))
+    me = SimpleNamespace(cfg=SimpleNamespace(n_seed=10), normalizer=Normalizer.identity())
     target = SimpleNamespace(sdf=torch.zeros(1), action="sit")
-    seg = SimpleNamespace(target=target, patch=SimpleNamespace(sample=None), frame=None,
+    seg = SimpleNamespace(target=target, patch=HeightPatch.flat(0.0), frame=Frame(torch.zeros(1, 3), torch.zeros(1)),
                           rows=[SimpleNamespace(target=target)])
     cfg = G.GuidanceConfig()
     InteractionModel.guide(me, seg, torch.zeros(1, 40, 139), cfg)
@@ -248,3 +248,30 @@ def test_closed_form_terms_match_their_definitions_and_autograd():
         assert float(grads[1][0][1].detach().sum()) > 0  # some points are below the surface
         for got, want in zip(*grads):
             torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-9)  # the slope: closed form vs grid_sample
+
+
+def test_hand_written_step_is_the_autograd_step():
+    """A decoder with ``with_pullback`` (``GuidanceDecoder``) runs the guidance's gradient by hand;
+    the same decoder as a plain function goes through autograd. Both, with a goal and an extra
+    term on the points, guide a motion over a step to the same result, with the active set and
+    with all points."""
+    from scenic_usd.model.pipeline import GuidanceDecoder
+    from scenic_usd.model.scene import FramedPatch
+
+    x0 = _sunk_standing_motion(0.05).double()
+    frame = Frame(torch.tensor([[0.3, -0.2, 0.1]], dtype=torch.float64), torch.tensor([0.7], dtype=torch.float64))
+    heights = torch.zeros(1, 32, 32)
+    heights[:, :, 16:] = 0.06
+    surface = FramedPatch(HeightPatch(heights, 0.05), frame)
+    decoder = GuidanceDecoder(frame, Normalizer.identity())
+    plain = lambda x, point_index=None: decoder(x, point_index)  # noqa: E731
+    feet = body_constants()["foot_heights"]
+    goal = lambda x: (x[:, -1, N_JOINTS * 6:N_JOINTS * 6 + 2] - 0.1).pow(2).sum(-1)  # noqa: E731
+    extra = lambda x, pts: pts[..., 2].clamp(max=0.2).pow(2).flatten(1).mean(1)  # noqa: E731
+    pose = N_JOINTS * 6 + 3
+    for margin, extra_fn in ((0.1, None), (0.0, extra)):
+        cfg = GuidanceConfig(active_margin=margin)
+        outs = [guide_x0(x0, d, surface.sample, feet, cfg, n_fixed=N_SEED, smooth_dims=pose, goal_fn=goal,
+                         extra_fn=extra_fn) for d in (decoder, plain)]
+        assert float((outs[0] - x0).abs().max()) > 1e-2  # it did guide
+        torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=1e-6)

@@ -88,6 +88,18 @@ def test_rotate_6d_z_matches_matrices_and_inverts():
     assert torch.allclose(r, rot6d, atol=1e-12)
 
 
+def test_rotate_6d_z_turns_the_rotation_a_raw_6d_stands_for():
+    """A network's 6D rows are neither unit nor orthogonal: the turned 6D must stand for Rz @ R,
+    R = rotation_6d_to_matrix(raw), so a motion decoded into a frame moves rigidly with it."""
+    g = torch.Generator().manual_seed(4)
+    raw = torch.randn(50, 6, generator=g, dtype=torch.float64)
+    a = torch.rand(50, generator=g, dtype=torch.float64) * 6 - 3
+    c, s = torch.cos(a), torch.sin(a)
+    rz = torch.zeros(50, 3, 3, dtype=torch.float64)
+    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, -s, s, c, 1.0
+    torch.testing.assert_close(rotation_6d_to_matrix(rotate_6d_z(raw, a)), rz @ rotation_6d_to_matrix(raw))
+
+
 def test_normalizer_fit_and_round_trip():
     x = torch.randn(10, 40, FEATURE_DIM) * 3 + 1
     x[..., 5] = 2.0  # a constant dimension gets the minimum std, not a division by zero

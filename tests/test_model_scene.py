@@ -67,3 +67,23 @@ def test_sample_with_slope_is_sample_and_its_gradient():
         torch.testing.assert_close(height, want, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(slope, q.grad, rtol=1e-4, atol=1e-3)
         assert bool((q.grad == 0).any()) and bool((slope.abs().sum(-1) > 0).any())  # both sides of the border
+
+
+def test_framed_patch_reads_the_world_patch_through_the_frame():
+    """Heights in a canonical frame are the world patch's at the frame's world points, less the
+    frame origin's z; the slope is their gradient in the frame (autograd through the world read)."""
+    from scenic_usd.model.scene import FramedPatch
+
+    g = torch.Generator().manual_seed(2)
+    patch = HeightPatch(torch.randn(2, 24, 24, generator=g), 0.1, torch.tensor([[0.5, -0.3], [2.0, 1.0]]))
+    frame = Frame(torch.tensor([[0.4, -0.1, 0.7], [2.2, 0.8, -0.2]]), torch.tensor([0.6, -2.5]))
+    xy = (torch.rand(2, 40, 2, generator=g) - 0.5) * 2.0
+    q = xy.clone().requires_grad_(True)
+    world = frame.xy_to_world(q)
+    want = patch.sample(world) - frame.origin[:, None, 2]
+    want.sum().backward()
+    framed = FramedPatch(patch, frame)
+    height, slope = framed.sample_with_slope(xy)
+    torch.testing.assert_close(height, want, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(slope, q.grad, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(framed[1].sample(xy[1:]), height[1:])

@@ -102,23 +102,41 @@ class _RigidChain(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_pos, g_rot):
         offsets, m = ctx.saved_tensors
-        subtree, children = _tree_matrices(ctx.parents)
-        nb, j = m.dim() - 3, m.shape[-1] - 1
-        rot = m[:, :3, ..., :j]  # (3, 3, *batch, J)
-        if g_pos is None:
-            g_pos = m.new_zeros(m.shape[2:-1] + (j, 3))
-        pos_adj = _sum_over(subtree, g_pos.movedim(-1, 0))  # (3, *batch, J)
-        off = offsets.to(m).expand(m.shape[2:-1] + (j, 3)).movedim(-1, 0)  # (3, *batch, J)
-        e = _sum_over(children, pos_adj[:, None] * off[None])  # sum over children of P_c o_c^T
-        if g_rot is not None:
-            e = e + g_rot.permute(nb + 1, nb + 2, *range(nb), nb)
-        s = _sum_over(subtree, (e[:, None] * rot[None]).sum(2))  # sum_d E_d R_d^T, (3, 3, *batch, J)
-        sr = (s[:, :, None] * rot[None]).sum(1)  # ... R_i
-        parent = m[:, :3].index_select(-1, torch.tensor((j,) + ctx.parents[1:], device=m.device))  # root: identity
-        local = (parent[:, :, None] * sr[:, None]).sum(0)  # R_parent^T (...)
-        root_shape, rot_shape = ctx.shapes
-        return (pos_adj[..., 0].movedim(0, -1).sum_to_size(root_shape),
-                local.permute(*range(2, 2 + nb), 2 + nb, 0, 1).sum_to_size(rot_shape), None, None)
+        return (*_chain_pullback(m, offsets, ctx.parents, ctx.shapes, g_pos, g_rot), None, None)
+
+
+def _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot) -> tuple[torch.Tensor, torch.Tensor]:
+    """``_RigidChain``'s adjoint: (gradient of the root positions, of the local rotations) from
+    those of the joint positions and global rotations (either may be None)."""
+    subtree, children = _tree_matrices(parents)
+    nb, j = m.dim() - 3, m.shape[-1] - 1
+    rot = m[:, :3, ..., :j]  # (3, 3, *batch, J)
+    if g_pos is None:
+        g_pos = m.new_zeros(m.shape[2:-1] + (j, 3))
+    pos_adj = _sum_over(subtree, g_pos.movedim(-1, 0))  # (3, *batch, J)
+    off = offsets.to(m).expand(m.shape[2:-1] + (j, 3)).movedim(-1, 0)  # (3, *batch, J)
+    e = _sum_over(children, pos_adj[:, None] * off[None])  # sum over children of P_c o_c^T
+    if g_rot is not None:
+        e = e + g_rot.permute(nb + 1, nb + 2, *range(nb), nb)
+    s = _sum_over(subtree, (e[:, None] * rot[None]).sum(2))  # sum_d E_d R_d^T, (3, 3, *batch, J)
+    sr = (s[:, :, None] * rot[None]).sum(1)  # ... R_i
+    parent = m[:, :3].index_select(-1, torch.tensor((j,) + parents[1:], device=m.device))  # root: identity
+    local = (parent[:, :, None] * sr[:, None]).sum(0)  # R_parent^T (...)
+    root_shape, rot_shape = shapes
+    return (pos_adj[..., 0].movedim(0, -1).sum_to_size(root_shape),
+            local.permute(*range(2, 2 + nb), 2 + nb, 0, 1).sum_to_size(rot_shape))
+
+
+def forward_kinematics_with_pullback(root_pos: torch.Tensor, local_rot: torch.Tensor, skeleton: Skeleton = SMPL22):
+    """``forward_kinematics`` (torch, no autograd) and its pullback, for a caller that runs its
+    backward by hand (the guidance step): returns (global_pos, global_rot, pullback) with
+    ``pullback(g_pos, g_rot=None) -> (g_root_pos, g_local_rot)`` (``_RigidChain``'s adjoint;
+    ``local_rot`` rotations)."""
+    offsets = torch.tensor(skeleton.offsets, dtype=local_rot.dtype, device=local_rot.device)
+    parents = tuple(skeleton.parents)
+    m = _chain_soa(root_pos, local_rot, offsets, parents)
+    shapes = (root_pos.shape, local_rot.shape)
+    return (*_unpack(m), lambda g_pos, g_rot=None: _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot))
 
 
 @numpy_in_out

@@ -206,6 +206,13 @@ def pose_points_at(
 
     The final-step guidance's penetration term needs only the points near the surface (a walking
     body's soles, not its head): posing those alone is a fraction of posing all of them."""
+    return pose_points_at_with_pullback(points_local, joint_idx, global_rot, global_pos, index)[0]
+
+
+def pose_points_at_with_pullback(points_local, joint_idx, global_rot, global_pos, index):
+    """``pose_points_at`` and its pullback, for a caller that runs its backward by hand (the
+    guidance step): (points (B, M, 3), pullback(g (B, M, 3)) -> (g_rot, g_pos)), the gradients of
+    global_rot (B, N, J, 3, 3) and global_pos (B, N, J, 3)."""
     b, n, j = global_rot.shape[:3]
     p = points_local.shape[0]
     dev = global_rot.device
@@ -218,7 +225,15 @@ def pose_points_at(
     pos = global_pos.reshape(b * n * j, 3).index_select(0, slot)
     local = points_local.to(global_rot).index_select(0, point.reshape(-1))
     # R l as a broadcast product: hundreds of 3 x 3 by 3 products are slower as a batched matmul
-    return ((rot * local[:, None, :]).sum(-1) + pos).reshape(b, -1, 3)
+    posed = ((rot * local[:, None, :]).sum(-1) + pos).reshape(b, -1, 3)
+
+    def pullback(g: torch.Tensor):
+        g = g.reshape(-1, 3)
+        g_pos = global_pos.new_zeros(b * n * j, 3).index_add_(0, slot, g)
+        g_rot = global_rot.new_zeros(b * n * j, 9).index_add_(0, slot, (g[:, :, None] * local[:, None, :]).reshape(-1, 9))
+        return g_rot.reshape(global_rot.shape), g_pos.reshape(global_pos.shape)
+
+    return posed, pullback
 
 
 # --------------------------------------------------------------------------- proxy

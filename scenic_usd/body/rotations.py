@@ -217,6 +217,36 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     return torch.stack([b1, b2, b3], dim=-2)
 
 
+def rotation_6d_to_matrix_with_pullback(d6: torch.Tensor):
+    """``rotation_6d_to_matrix`` (torch only) and its pullback: ``pullback(g)`` maps the gradient
+    g (..., 3, 3) of a loss with respect to the matrices to its gradient with respect to d6
+    (..., 6), in closed form (for a caller that runs its backward by hand, the guidance step).
+
+    With b1 = a1 / |a1|, u = a2 - (b1 . a2) b1, b2 = u / |u| and b3 = b1 x b2, the adjoints are
+    taken in reverse: b3 gives b2 x g3 to b1 and g3 x b1 to b2; a unit vector's adjoint is its
+    gradient's part orthogonal to it, over the length it was divided by."""
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    n1 = a1.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    b1 = a1 / n1
+    proj = (b1 * a2).sum(-1, keepdim=True)
+    u = a2 - proj * b1
+    nu = u.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    b2 = u / nu
+    b3 = torch.linalg.cross(b1, b2, dim=-1)
+
+    def pullback(g: torch.Tensor) -> torch.Tensor:
+        g1, g2, g3 = g.unbind(-2)
+        g1 = g1 + torch.linalg.cross(b2, g3, dim=-1)
+        g2 = g2 + torch.linalg.cross(g3, b1, dim=-1)
+        gu = (g2 - (g2 * b2).sum(-1, keepdim=True) * b2) / nu
+        g_a2 = gu - (gu * b1).sum(-1, keepdim=True) * b1
+        g1 = g1 - (gu * b1).sum(-1, keepdim=True) * a2 - proj * gu
+        g_a1 = (g1 - (g1 * b1).sum(-1, keepdim=True) * b1) / n1
+        return torch.cat([g_a1, g_a2], -1)
+
+    return torch.stack([b1, b2, b3], dim=-2), pullback
+
+
 # --------------------------------------------------------------------------- Euler
 
 

@@ -45,9 +45,20 @@ fixed-size steps leave noise of their own. lambda = 3 (``smooth_lambda``) brough
 12 test windows from 1557 to 105 m/s^3 and the contact distance from 3.7 to 2.0 cm.
 
 The surface is any differentiable ``height_fn(xy (B, ..., 2)) -> (B, ...)``: the pipeline passes
-``HeightPatch.sample`` (bilinear ``grid_sample`` over a raster of the ``SurfaceField``), since the
-field itself is numpy. ``decode_fn(x0) -> (joints (B, N, 22, 3), points (B, N, P, 3), contacts
-(B, N, 4))`` maps features to world positions; this module knows nothing of the feature layout.
+``FramedPatch.sample`` (bilinear over a raster of the ``SurfaceField``, read in the segment's
+canonical frame), since the field itself is numpy. ``decode_fn(x0) -> (joints (B, N, 22, 3),
+points (B, N, P, 3), contacts (B, N, 4))`` maps features to positions in the frame the surface
+is read in; this module knows nothing of the feature layout.
+
+How a step's gradient is computed (``_step_gradient``): the contact, penetration and smoothness
+terms come with their gradients in closed form (``physics_terms``; the loss functions above are
+their definitions, and a test holds one to the other), and the surface's slope with its heights
+(``sample_with_slope``). A decoder that offers ``with_pullback`` (``model.pipeline.GuidanceDecoder``)
+pulls those gradients back through the decoding by hand (the adjoints of the proxy points, the
+forward kinematics and the 6D rotations), so a step builds no autograd graph; any other decoder
+is differentiated by autograd. The goal and extra terms keep autograd (a few small ops). On the
+sample stages' 56 captured segments the two ways agree to 6e-5 (normalised units), and a
+guidance pass costs about 0.7x what autograd through every term did (98 -> 65-68 ms a segment).
 """
 
 from __future__ import annotations
@@ -57,6 +68,7 @@ from functools import lru_cache
 from typing import Callable
 
 import torch
+import torch.nn.functional as F
 
 from scenic_usd.body.skeleton import FOOT_JOINTS
 
@@ -187,75 +199,72 @@ def _foot_index(device) -> torch.Tensor:
     return torch.tensor(FOOT_JOINTS, device=device)
 
 
-class _PhysicsTerms(torch.autograd.Function):
+def physics_terms(joints, points, contact, foot_heights, height_fn, max_depth: float, first: int,
+                  active: "ActivePoints | None"):
     """The contact, penetration and smoothness terms (``foot_contact_loss``,
-    ``penetration_loss``, ``smoothness_loss``: the definitions) with their gradients in closed
+    ``penetration_loss``, ``smoothness_loss``: the definitions) and their gradients, in closed
     form: they are sums of squares of differences and of heights, whose derivatives are a few
-    elementwise products (and the surface's slope). Written out, a guidance step's backward
-    skips autograd's walk through ~40 slices, gathers and their zero-filled gradients.
+    elementwise products (and the surface's slope).
 
     joints (B, N, J, 3) from two frames before ``first`` (the smoothness term's reach), points
-    (B, M, 3) (``active``'s) or (B, N, P, 3); returns (contact, penetration, smoothness), each (B,)."""
+    (B, M, 3) (``active``'s) or (B, N, P, 3). Returns ((contact, penetration, smoothness), each
+    (B,), (d contact / d joints, d penetration / d points, d smoothness / d joints)), the
+    gradients shaped as joints and points."""
+    b = joints.shape[0]
+    feet_index = _foot_index(joints.device)
+    feet = joints[:, first:].index_select(2, feet_index)  # (B, n, 4, 3)
+    pts = points if active is not None else points[:, first:].reshape(b, -1, 3)
+    h, slope = _height_and_slope(height_fn, torch.cat([feet.reshape(b, -1, 3), pts], 1)[..., :2])
+    nf = feet.shape[1] * feet.shape[2]
+    # contact: velocity of feet in contact on consecutive frames, and their height error
+    w = contact[:, first:].to(feet)
+    step = torch.diff(feet, dim=1)
+    wv = w[:, 1:] * w[:, :-1]
+    dz = feet[..., 2] - h[:, :nf].reshape(w.shape) - foot_heights.to(feet)
+    wdz = w * dz
+    denom = w.flatten(1).sum(1).clamp(min=1.0)
+    c = ((wv[..., None] * step.pow(2)).flatten(1).sum(1) + (wdz * dz).flatten(1).sum(1)) / denom
+    # d/d feet: -2 D1^T (wv step) for the velocities (D1: the frame difference), 2 w dz (-slope, 1)
+    g_feet = -2 * torch.diff(F.pad(wv[..., None] * step, (0, 0, 0, 0, 1, 1)), dim=1)
+    g_feet = g_feet + 2 * torch.cat([-wdz[..., None] * slope[:, :nf].reshape(w.shape + (2,)), wdz[..., None]], -1)
+    g_contact = torch.zeros_like(joints)
+    g_contact[:, first:].index_add_(2, feet_index, g_feet / denom[:, None, None, None])
+    # penetration: depth below the surface, up to max_depth (deeper: another storey)
+    depth = h[:, nf:] - pts[..., 2]
+    d = depth * ((depth > 0) & (depth <= max_depth))
+    weight = active.mask / active.count if active is not None else 1.0 / d.shape[1]
+    wd = d * weight
+    p = (wd * d).sum(1)
+    g_pen = 2 * torch.cat([wd[..., None] * slope[:, nf:], -wd[..., None]], -1)
+    if active is None:  # all points: the frames before ``first`` get none
+        g_pen = torch.cat([torch.zeros_like(points[:, :first]), g_pen.reshape(points[:, first:].shape)], 1)
+    # smoothness: squared second differences of all joints over frames; d/d joints 2 D2^T acc
+    lo = max(first - 2, 0)
+    if joints.shape[1] - lo >= 3:
+        acc = torch.diff(joints[:, lo:], n=2, dim=1)
+        count = acc.shape[1] * acc.shape[2]
+        sm = acc.pow(2).flatten(1).sum(1) / count
+        g_smooth = torch.diff(F.pad(acc * (2.0 / count), (0, 0, 0, 0, 2 + lo, 2)), n=2, dim=1)
+    else:
+        sm, g_smooth = joints.new_zeros(b), torch.zeros_like(joints)
+    return (c, p, sm), (g_contact, g_pen, g_smooth)
+
+
+class _PhysicsTerms(torch.autograd.Function):
+    """``physics_terms`` for autograd: its gradients, already computed, scaled by the upstream
+    ones (a backward through the terms' ~40 slices and gathers cost more than the terms)."""
 
     @staticmethod
     def forward(ctx, joints, points, contact, foot_heights, height_fn, max_depth: float, first: int, active):
-        b = joints.shape[0]
-        feet = joints[:, first:].index_select(2, _foot_index(joints.device))  # (B, n, 4, 3)
-        pts = points if active is not None else points[:, first:].reshape(b, -1, 3)
-        h, slope = _height_and_slope(height_fn, torch.cat([feet.reshape(b, -1, 3), pts], 1)[..., :2])
-        nf = feet.shape[1] * feet.shape[2]
-        h_feet, s_feet = h[:, :nf].reshape(feet.shape[:-1]), slope[:, :nf].reshape(feet.shape[:-1] + (2,))
-        # contact: velocity of feet in contact on consecutive frames, and their height error
-        w = contact[:, first:].to(feet)
-        step = feet[:, 1:] - feet[:, :-1]
-        wv = w[:, 1:] * w[:, :-1]
-        dz = feet[..., 2] - h_feet - foot_heights.to(feet)
-        denom = w.flatten(1).sum(1).clamp(min=1.0)
-        c = ((wv * step.pow(2).sum(-1)).flatten(1).sum(1) + (w * dz.pow(2)).flatten(1).sum(1)) / denom
-        g_feet = torch.zeros_like(feet)
-        q = 2 * wv[..., None] * step
-        g_feet[:, 1:] += q
-        g_feet[:, :-1] -= q
-        gz = 2 * w * dz
-        g_feet[..., 2] += gz
-        g_feet[..., :2] -= gz[..., None] * s_feet
-        g_feet /= denom[:, None, None, None]
-        # penetration: depth below the surface, up to max_depth (deeper: another storey)
-        depth = h[:, nf:] - pts[..., 2]
-        d = torch.where((depth > 0) & (depth <= max_depth), depth, torch.zeros_like(depth))
-        weight = active.mask / active.count if active is not None else torch.full_like(d, 1.0 / d.shape[1])
-        p = (d.pow(2) * weight).sum(1)
-        gd = 2 * d * weight
-        g_pts = torch.cat([gd[..., None] * slope[:, nf:], -gd[..., None]], -1)
-        # smoothness: squared second differences of all joints over frames
-        lo = max(first - 2, 0)
-        jj = joints[:, lo:]
-        g_joints = torch.zeros_like(joints)
-        if jj.shape[1] >= 3:
-            acc = jj[:, 2:] - 2 * jj[:, 1:-1] + jj[:, :-2]
-            count = acc.shape[1] * acc.shape[2]
-            sm = acc.pow(2).sum(-1).flatten(1).sum(1) / count
-            ga = 2 * acc / count
-            g_joints[:, lo + 2:] += ga
-            g_joints[:, lo + 1:-1] -= 2 * ga
-            g_joints[:, lo:-2] += ga
-        else:
-            sm = joints.new_zeros(b)
-        ctx.save_for_backward(g_feet, g_pts, g_joints)
-        ctx.first, ctx.points_shape, ctx.active = first, points.shape, active is not None
-        return c, p, sm
+        terms, grads = physics_terms(joints, points, contact, foot_heights, height_fn, max_depth, first, active)
+        ctx.save_for_backward(*grads)
+        return terms
 
     @staticmethod
     def backward(ctx, gc, gp, gs):
-        g_feet, g_pts, g_joints = ctx.saved_tensors
-        grad_joints = g_joints * gs[:, None, None, None]
-        grad_joints[:, ctx.first:].index_add_(2, _foot_index(g_feet.device), g_feet * gc[:, None, None, None])
-        grad_pts = g_pts * gp[:, None, None]
-        if not ctx.active:  # all points: the frames before ``first`` get none
-            full = grad_pts.new_zeros(ctx.points_shape)
-            full[:, ctx.first:] = grad_pts.reshape((grad_pts.shape[0], -1) + tuple(ctx.points_shape[2:]))
-            grad_pts = full
-        return grad_joints, grad_pts, None, None, None, None, None, None
+        g_contact, g_pen, g_smooth = ctx.saved_tensors
+        per = lambda g, t: g.reshape((-1,) + (1,) * (t.dim() - 1)) * t  # noqa: E731
+        return per(gc, g_contact) + per(gs, g_smooth), per(gp, g_pen), None, None, None, None, None, None
 
 
 def guidance_losses(x0, decode_fn, height_fn, foot_heights, contact, cfg: GuidanceConfig, first: int = 0,
@@ -364,25 +373,59 @@ def guide_x0(
             active = ActivePoints.near_surface(points[:, lo:], height_fn, n_fixed - lo, cfg.active_margin,
                                                cfg.max_depth)
     fixed = x0[:, :n_fixed].detach()
-    free = x0[:, n_fixed:].detach().clone().requires_grad_(True)
+    free = x0[:, n_fixed:].detach().clone()
     opt = Adam(free, lr=cfg.lr)
-    with torch.enable_grad():
-        for _ in range(cfg.steps):
-            free.grad = None
-            x = torch.cat([fixed, free], 1)
-            # decode only from two frames before the free ones (the smoothness term's reach):
-            # the seed frames before them add nothing but cost
-            terms = guidance_losses(x[:, lo:], decode_fn, height_fn, foot_heights, contact[:, lo:], cfg,
-                                    first=n_fixed - lo, active=active)
+    for _ in range(cfg.steps):
+        # decode only from two frames before the free ones (the smoothness term's reach): the
+        # seed frames before them add nothing but cost
+        grad = _step_gradient(torch.cat([fixed, free], 1), lo, n_fixed, decode_fn, height_fn, foot_heights,
+                              contact[:, lo:], cfg, active, goal_fn, extra_fn)
+        opt.step(grad)
+        if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)
+            free.copy_(temporal_smooth(torch.cat([fixed, free], 1), n_fixed, cfg.project_lambda, smooth_dims)[:, n_fixed:])
+    return smooth(torch.cat([fixed, free], 1))
+
+
+def _step_gradient(x, lo, n_fixed, decode_fn, height_fn, foot_heights, contact, cfg, active, goal_fn, extra_fn):
+    """d loss / d x[:, n_fixed:] for one guidance step. With a decoder that offers
+    ``with_pullback`` (``model.pipeline.GuidanceDecoder``) the whole gradient is written out:
+    the terms' closed forms pulled back through the decoding by hand, no autograd graph (a
+    step's ~400 small ops were mostly autograd's bookkeeping); the goal and extra terms, small,
+    keep autograd. Any other decoder: autograd through ``guidance_losses``."""
+    first = n_fixed - lo
+    with_pullback = getattr(decode_fn, "with_pullback", None)
+    if with_pullback is None:
+        with torch.enable_grad():
+            free = x[:, n_fixed:].detach().requires_grad_(True)
+            xg = torch.cat([x[:, :n_fixed], free], 1)
+            terms = guidance_losses(xg[:, lo:], decode_fn, height_fn, foot_heights, contact, cfg, first=first,
+                                    active=active)
             loss = terms["total"]
             if goal_fn is not None:
-                loss = loss + cfg.goal_weight * goal_fn(x).sum()
+                loss = loss + cfg.goal_weight * goal_fn(xg).sum()
             if extra_fn is not None:
-                loss = loss + extra_fn(x, terms["points"][:, n_fixed - lo:]).sum()
-            loss.backward()
-            opt.step(free.grad)
-            if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)
-                with torch.no_grad():
-                    free.copy_(temporal_smooth(torch.cat([fixed, free], 1), n_fixed, cfg.project_lambda,
-                                               smooth_dims)[:, n_fixed:])
-    return smooth(torch.cat([fixed, free.detach()], 1))
+                loss = loss + extra_fn(xg, terms["points"][:, first:]).sum()
+            (grad,) = torch.autograd.grad(loss, free)
+        return grad
+    joints, points, _, pullback = with_pullback(x[:, lo:], None if active is None else active.index)
+    _, (g_contact, g_pen, g_smooth) = physics_terms(joints, points, contact, foot_heights, height_fn,
+                                                    cfg.max_depth, first, active)
+    g_joints = cfg.physics_weight * g_contact + cfg.smooth_weight * g_smooth
+    g_points = cfg.physics_weight * g_pen
+    g_free = None
+    if goal_fn is not None or extra_fn is not None:
+        with torch.enable_grad():
+            free = x[:, n_fixed:].detach().requires_grad_(True)
+            xg = torch.cat([x[:, :n_fixed], free], 1)
+            leaves, loss = [free], xg.new_zeros(())
+            if goal_fn is not None:
+                loss = loss + cfg.goal_weight * goal_fn(xg).sum()
+            if extra_fn is not None:
+                leaves.append(points.detach().requires_grad_(True))
+                loss = loss + extra_fn(xg, leaves[1][:, first:]).sum()
+            grads = torch.autograd.grad(loss, leaves, allow_unused=True)
+        g_free = grads[0]
+        if extra_fn is not None and grads[1] is not None:
+            g_points = g_points + grads[1]
+    grad = pullback(g_joints, g_points)[:, first:]
+    return grad if g_free is None else grad + g_free

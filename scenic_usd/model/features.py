@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from scenic_usd.body._arrays import numpy_in_out
+from scenic_usd.body.rotations import rotation_6d_to_matrix
 from scenic_usd.body.skeleton import FOOT_JOINTS
 
 N_JOINTS = 22
@@ -102,12 +103,17 @@ def rotate_z(v: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
 
 
 def rotate_6d_z(d6: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """6D of ``Rz(angle) @ R`` from the 6D of R (..., 6); exact, no re-orthonormalisation.
+    """6D of ``Rz(angle) @ R`` (..., 6), R the rotation the 6D stands for
+    (``rotation_6d_to_matrix``: Gram-Schmidt on its rows r0, r1); the rows of Rz @ R are
+    (c r0 - s r1, s r0 + c r1, r2).
 
-    The 6D holds rows r0, r1 of R; rows of Rz @ R are (c r0 - s r1, s r0 + c r1, r2).
-    """
+    The rows are made orthonormal first. Turned raw, rows that are not (a network's x0: on
+    a captured walking segment 0.86-1.2 long and up to 0.2 off orthogonal) orthonormalise
+    afterwards to another rotation than the turned one, so a motion decoded in the world moved
+    with the frame's heading (a hand by up to 8.5 cm) instead of rigidly with the frame."""
+    r = rotation_6d_to_matrix(d6)
     c, s = torch.cos(angle)[..., None], torch.sin(angle)[..., None]
-    r0, r1 = d6[..., :3], d6[..., 3:]
+    r0, r1 = r[..., 0, :], r[..., 1, :]
     return torch.cat([c * r0 - s * r1, s * r0 + c * r1], -1)
 
 

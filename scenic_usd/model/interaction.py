@@ -323,7 +323,8 @@ class InteractionModel:
     def guide(self, seg: InteractionSegment, x0: torch.Tensor, gcfg, contact_fn=None) -> torch.Tensor:
         from scenic_usd.diffusion.guidance import guide_x0
         from scenic_usd.model.features import N_JOINTS
-        from scenic_usd.model.pipeline import body_constants
+        from scenic_usd.model.pipeline import GuidanceDecoder, body_constants
+        from scenic_usd.model.scene import FramedPatch
 
         if not gcfg.enabled:
             return x0
@@ -337,16 +338,16 @@ class InteractionModel:
                   for t, r in groups.values()]
 
         def collision(x, points):  # the paper's collision objective, per window (B,), over the future frames
-            b, n, p, _ = points.shape  # world points, posed once for every term; into the object's frame
-            local = seg.frame.points_to_local(points.reshape(b, n * p, 3)).reshape(b, n, p, 3)
-            out = x.new_zeros(b)
+            out = x.new_zeros(len(points))  # points: posed once for every term, in the object's (the segment's) frame
             for sdf, weight, rows in groups:
-                out = out.index_add(0, rows, weight * object_penetration(local[rows], sdf))
+                out = out.index_add(0, rows, weight * object_penetration(points[rows], sdf))
             return out
 
-        dec = lambda x: self.decode_world(x, seg.frame)[:3]  # noqa: E731
-        labels = None if contact_fn is None else (lambda joints, con: contact_fn(joints, con, seg.patch))
-        return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
+        # in the segment's frame, as the navigation pipeline guides (``ScenicPipeline.guide``)
+        surface = FramedPatch(seg.patch, seg.frame)
+        labels = None if contact_fn is None else (lambda joints, con: contact_fn(joints, con, surface))
+        return guide_x0(x0, GuidanceDecoder(seg.frame, self.normalizer), surface.sample,
+                        body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
                         smooth_dims=N_JOINTS * 6 + 3, contact_fn=labels, extra_fn=collision)
 
     def new_frames(self, seg: InteractionSegment, x0: torch.Tensor):

@@ -57,10 +57,10 @@ import numpy as np
 import torch
 
 from scenic_usd.body import smpl_neutral
-from scenic_usd.body.kinematics import forward_kinematics
-from scenic_usd.body.proxy import BodyProxy, pose_points, pose_points_at, surface_points
+from scenic_usd.body.kinematics import forward_kinematics, forward_kinematics_with_pullback
+from scenic_usd.body.proxy import BodyProxy, pose_points, pose_points_at, pose_points_at_with_pullback, surface_points
 from scenic_usd.body.skeleton import FOOT_JOINTS
-from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix, rotation_6d_to_matrix_with_pullback
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guide_x0
 from scenic_usd.diffusion.samplers import make_sampler, sample
 from scenic_usd.errors import InputError
@@ -80,7 +80,7 @@ from scenic_usd.model.features import (
     wrap_angle,
 )
 from scenic_usd.model.runtime import text_guided
-from scenic_usd.model.scene import STEP_UP, HeightPatch, root_path, scene_features, straight_path
+from scenic_usd.model.scene import STEP_UP, FramedPatch, HeightPatch, root_path, scene_features, straight_path
 from scenic_usd.model.seed import arms_down_seed, place_seed
 from scenic_usd.model.text import BLEND_FRAMES, TextBlendState, TextConditioner, blend_text_sequence
 from scenic_usd.scene.surface import ground_height
@@ -276,6 +276,44 @@ def decode_world(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False
     else:
         pts = pose_points_at(local_pts, owner, grot, joints, point_index)
     return joints, pts, con, pos, mats
+
+
+class GuidanceDecoder:
+    """The final-step guidance's decoding: normalised features (B, N, D) -> joints (B, N, 22, 3),
+    proxy points and contacts in the segment's canonical frame (``decode_world(local=True)``),
+    as a ``decode_fn``; and ``with_pullback(x, point_index)``, the same with the decoding's
+    gradient written out, ``pullback(g_joints, g_points) -> g_x``: the adjoints of the proxy
+    points, forward kinematics and the 6D rotations, so a guidance step builds no autograd
+    graph (``diffusion.guidance``). ``point_index`` None: all points, (B, N, P, 3)."""
+
+    def __init__(self, frame: Frame, normalizer):
+        self.frame, self.normalizer = frame, normalizer
+
+    def __call__(self, x0: torch.Tensor, point_index=None):
+        return decode_world(x0, self.frame, self.normalizer, True, point_index)[:3]
+
+    def with_pullback(self, x0: torch.Tensor, point_index=None):
+        b, n = x0.shape[:2]
+        rot6d, pos, con = unpack_features(self.normalizer.denormalize(x0))
+        mats, rot_pullback = rotation_6d_to_matrix_with_pullback(rot6d)
+        joints, grot, fk_pullback = forward_kinematics_with_pullback(pos, mats)
+        bc = body_constants()
+        local_pts = bc["points_local"].to(x0)
+        index = point_index
+        if index is None:
+            index = torch.arange(n * len(local_pts), device=x0.device).expand(b, -1)
+        pts, pts_pullback = pose_points_at_with_pullback(local_pts, bc["points_joint"], grot, joints, index)
+        if point_index is None:
+            pts = pts.reshape(b, n, len(local_pts), 3)
+        std = self.normalizer.std.to(x0)
+
+        def pullback(g_joints: torch.Tensor, g_points: torch.Tensor) -> torch.Tensor:
+            g_rot, g_pos = pts_pullback(g_points)
+            g_root, g_local = fk_pullback(g_joints + g_pos, g_rot)
+            g6 = rot_pullback(g_local)
+            return torch.cat([g6.flatten(-2), g_root, torch.zeros_like(con)], -1) * std
+
+        return joints, pts, con, pullback
 
 
 FOOT_PROBE_M = 0.1  # the ground below a foot joint is looked for from this far above it
@@ -512,13 +550,15 @@ class ScenicPipeline:
                 g = goal_loss(rp_[idx, at, :2], hd_[idx, at], seg.target[idx, :2], target_h)
                 return x.new_zeros(len(x)).index_add(0, idx, g)
 
-        dec = lambda x, point_index=None: self._decode_world(x, seg.frame, point_index)[:3]  # noqa: E731
+        # in the segment's canonical frame, the surface read through it (``FramedPatch``): the
+        # terms are those of the world motion, without moving every joint there and back
+        surface = FramedPatch(seg.patch, seg.frame)
         # smooth the rotation and root channels, never the contact ones
-        return guide_x0(x0, dec, seg.patch.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
+        return guide_x0(x0, GuidanceDecoder(seg.frame, self.normalizer), surface.sample, body_constants()["foot_heights"].to(x0.device), gcfg, n_fixed=k,
                         smooth_dims=N_JOINTS * 6 + 3, goal_fn=goal_fn,
-                        contact_fn=lambda joints, con: self.contact_labels(joints, con, seg.patch))
+                        contact_fn=lambda joints, con: self.contact_labels(joints, con, surface))
 
-    def contact_labels(self, joints: torch.Tensor, con: torch.Tensor, patch: HeightPatch) -> torch.Tensor:
+    def contact_labels(self, joints: torch.Tensor, con: torch.Tensor, patch: HeightPatch | FramedPatch) -> torch.Tensor:
         """(B, N, 4) 0/1 labels for the guidance's contact term: the model's contact channel
         cleaned as the finished motion's is (``cleanup``: averaged over frames, hysteresis, no
         run under ``CONTACT_MIN_RUN``, a foot far above the surface or fast is not in contact).
@@ -534,7 +574,7 @@ class ScenicPipeline:
             feet = joints[b][:, list(FOOT_JOINTS)].double().cpu().numpy()
 
             def ground(points, row=patch[b]):
-                xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=row.heights.device)
+                xy = torch.as_tensor(points[:, :2], dtype=torch.float32, device=joints.device)
                 return row.sample(xy[None])[0].double().cpu().numpy()
 
             out.append(clean_contacts(con[b].double().cpu().numpy(), feet=feet, fps=float(self.bundle.fps),

@@ -86,6 +86,7 @@ class HeightPatch:
     """
 
     _grid = None  # (image, centre, 1 / half extent) for grid_sample, made on the first ``sample``
+    _table = None  # ``bilinear_table``
 
     def __init__(self, heights: torch.Tensor, cell, center=None):
         heights = torch.as_tensor(heights)
@@ -139,30 +140,22 @@ class HeightPatch:
         """(B, ..., 2) world xy -> heights (B, ...) as ``sample`` gives them, and their gradient
         (B, ..., 2) in closed form (zero beyond the border, where lookups repeat it): the
         final-step guidance's surface terms need both at every step, and a backward through
-        ``grid_sample`` cost more than this whole lookup."""
-        b = xy.shape[0]
-        shape = xy.shape[1:-1]
-        pts = xy.reshape(b, -1, 2)
-        _, h, w = self.heights.shape
-        size = torch.tensor([w - 1, h - 1], dtype=pts.dtype, device=pts.device)
-        cell = self.cell.to(pts)[:, None, None]
-        u = (pts - self.center.to(pts)[:, None, :]) / cell + 0.5 * size  # pixel coordinates (x: column)
-        inside = ((u >= 0) & (u <= size)).to(pts)
-        u = torch.minimum(u.clamp(min=0), size)
-        i0 = torch.minimum(u.floor(), (size - 1).clamp(min=0))
-        f = u - i0
-        i0 = i0.long()
-        base = i0[..., 1] * w + i0[..., 0]
-        step_x, step_y = int(w > 1), w * int(h > 1)
-        corners = torch.stack([base, base + step_x, base + step_y, base + step_y + step_x], -1)
-        v = self.heights.to(pts).reshape(b, -1).gather(1, corners.reshape(b, -1)).reshape(b, -1, 4)
-        fx, fy = f[..., 0], f[..., 1]
-        top = v[..., 0] + fx * (v[..., 1] - v[..., 0])
-        bottom = v[..., 2] + fx * (v[..., 3] - v[..., 2])
-        height = top + fy * (bottom - top)
-        slope = torch.stack([(1 - fy) * (v[..., 1] - v[..., 0]) + fy * (v[..., 3] - v[..., 2]), bottom - top], -1)
-        slope = slope * inside / cell
-        return height.reshape((b,) + shape), slope.reshape((b,) + shape + (2,))
+        ``grid_sample`` cost more than this whole lookup. ``FramedPatch`` reads it in a frame."""
+        return FramedPatch(self).sample_with_slope(xy)
+
+    def bilinear_table(self) -> torch.Tensor:
+        """(B, H * W, 4) per pixel (row y, column x): the bilinear coefficients (a, bx, by, bxy) of
+        the cell it is the lower corner of, h = a + bx fx + by fy + bxy fx fy; made once a patch."""
+        if self._table is None:
+            hz = self.heights
+            if hz.shape[1] < 2 or hz.shape[2] < 2:
+                hz = F.pad(hz[:, None], (0, int(hz.shape[2] < 2), 0, int(hz.shape[1] < 2)), mode="replicate")[:, 0]
+            nxt_x = torch.cat([hz[:, :, 1:], hz[:, :, -1:]], 2)
+            nxt_y = torch.cat([hz[:, 1:], hz[:, -1:]], 1)
+            nxt_xy = torch.cat([nxt_x[:, 1:], nxt_x[:, -1:]], 1)
+            table = torch.stack([hz, nxt_x - hz, nxt_y - hz, nxt_xy - nxt_x - nxt_y + hz], -1)
+            self._table = table[:, :self.heights.shape[1], :self.heights.shape[2]].reshape(len(self), -1, 4)
+        return self._table
 
     @classmethod
     def flat(cls, z: float, center=(0.0, 0.0), size: int = 8, cell: float = 1.0) -> "HeightPatch":
@@ -192,6 +185,70 @@ class HeightPatch:
         h = np.asarray(surface.height_below(q), dtype=np.float64)
         h = np.where(np.isfinite(h), h, ref_z - HOLE_DROP)
         return cls(torch.from_numpy(h.astype(np.float32))[None], cell, torch.tensor([[cx, cy]], dtype=torch.float32))
+
+
+class FramedPatch:
+    """A ``HeightPatch`` read in a canonical frame: xy in the frame (B, ..., 2) in, heights above
+    the frame's origin out, and their slope in the frame. The final-step guidance works in the
+    frame the motion was generated in; folding the frame into the lookup (a 2 x 2 map to pixel
+    coordinates) replaces moving every joint and point to the world and their gradients back.
+    ``frame`` None: the world itself."""
+
+    def __init__(self, patch: HeightPatch, frame: Frame | None = None):
+        self.patch = patch
+        b, h, w = patch.heights.shape
+        dev = patch.heights.device
+        cell = patch.cell.to(dev)[:, None]
+        if frame is None:
+            turn, origin = torch.zeros(b, device=dev), torch.zeros(b, 3, device=dev)
+        else:
+            turn = frame.heading.to(patch.heights).reshape(-1).expand(b)
+            origin = frame.origin.to(patch.heights).reshape(-1, 3).expand(b, 3)
+        c, s_ = torch.cos(turn), torch.sin(turn)
+        # pixel coordinates (column, row) = lin @ xy + off, from world = rotation(turn) @ xy + origin
+        self.lin = torch.stack([torch.stack([c, -s_], -1), torch.stack([s_, c], -1)], -2) / cell[..., None]
+        self.off = (origin[:, :2] - patch.center.to(dev)) / cell + torch.tensor([(w - 1) / 2, (h - 1) / 2], device=dev)
+        self.z0 = origin[:, 2]
+        self.size, self.width = (w - 1, h - 1), w
+
+    def __len__(self) -> int:
+        return len(self.patch)
+
+    def __getitem__(self, b: int) -> "FramedPatch":
+        """Row ``b`` as a batch of one."""
+        row = FramedPatch.__new__(FramedPatch)
+        row.patch, row.size, row.width = self.patch[b], self.size, self.width
+        row.lin, row.off, row.z0 = self.lin[b:b + 1], self.off[b:b + 1], self.z0[b:b + 1]
+        return row
+
+    def sample(self, xy: torch.Tensor) -> torch.Tensor:
+        return self.sample_with_slope(xy)[0]
+
+    def sample_with_slope(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, ..., 2) -> heights (B, ...) and d height / d xy (B, ..., 2): bilinear, the border
+        repeated beyond the raster (slope 0 there), as ``HeightPatch.sample``'s grid_sample.
+
+        Written per coordinate, with each row's map as (B, 1) factors: products that broadcast
+        over a trailing axis of 2 ran 20-40x slower a number than these (B, M) ones."""
+        b, shape = xy.shape[0], xy.shape[1:-1]
+        lin, off = self.lin.to(xy), self.off.to(xy)
+        x, y = xy.reshape(b, -1, 2).unbind(-1)
+        col = x * lin[:, 0, 0, None] + y * lin[:, 0, 1, None] + off[:, 0, None]  # pixel coordinates
+        row = x * lin[:, 1, 0, None] + y * lin[:, 1, 1, None] + off[:, 1, None]
+        w, h = float(self.size[0]), float(self.size[1])
+        in_col = ((col >= 0) & (col <= w)).to(xy)
+        in_row = ((row >= 0) & (row <= h)).to(xy)
+        col, row = col.clamp(0.0, w), row.clamp(0.0, h)
+        c0, r0 = col.floor().clamp(max=max(w - 1, 0.0)), row.floor().clamp(max=max(h - 1, 0.0))
+        fx, fy = col - c0, row - r0
+        index = (c0 + self.width * r0).long()
+        a, bx, by, bxy = self.patch.bilinear_table().to(xy).gather(1, index[..., None].expand(-1, -1, 4)).unbind(-1)
+        height = a + bx * fx + by * fy + bxy * (fx * fy) - self.z0.to(xy)[:, None]
+        d_col = (bx + bxy * fy) * in_col  # d height / d pixel coordinates
+        d_row = (by + bxy * fx) * in_row
+        slope = torch.stack([d_col * lin[:, 0, 0, None] + d_row * lin[:, 1, 0, None],
+                             d_col * lin[:, 0, 1, None] + d_row * lin[:, 1, 1, None]], -1)  # chain rule through lin
+        return height.reshape((b,) + shape), slope.reshape((b,) + shape + (2,))
 
 
 def scene_features(
