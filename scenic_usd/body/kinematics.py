@@ -30,10 +30,17 @@ def _jumps(parents: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
     return tuple(steps)
 
 
+@functools.lru_cache(maxsize=16)
+def _tree_matrices(parents: tuple[int, ...], dtype=torch.float64, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(J, J) 0/1 matrices, transposed for ``_sum_over``: ``subtree[i, d]`` = 1 where d is i or
+    below it, ``children[i, c]`` = 1 where c's parent is i. A product with them sums over a
+    subtree or a joint's children."""
+    subtree, children = _tree_matrices_f64(parents)
+    return subtree.T.to(dtype=dtype, device=device).contiguous(), children.T.to(dtype=dtype, device=device).contiguous()
+
+
 @functools.lru_cache(maxsize=8)
-def _tree_matrices(parents: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-    """(J, J) float64 0/1 matrices: ``subtree[i, d]`` = 1 where d is i or below it, ``children[i,
-    c]`` = 1 where c's parent is i. A product with them sums over a subtree or a joint's children."""
+def _tree_matrices_f64(parents: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
     j = len(parents)
     subtree, children = torch.zeros(j, j, dtype=torch.float64), torch.zeros(j, j, dtype=torch.float64)
     for d in range(j):
@@ -75,9 +82,10 @@ def _unpack(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             m[:, :3, ..., :-1].permute(*range(2, 2 + nb), 2 + nb, 0, 1).contiguous())
 
 
-def _sum_over(mat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """x (..., J) -> (..., J): out[..., i] = sum_d mat[i, d] x[..., d], as one GEMM."""
-    return (x.reshape(-1, x.shape[-1]) @ mat.T.to(x)).reshape(x.shape)
+def _sum_over(mat_t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """x (..., J) -> (..., J): out[..., i] = sum_d mat[i, d] x[..., d], as one GEMM (``mat_t``:
+    mat transposed, as ``_tree_matrices`` gives it)."""
+    return (x.reshape(-1, x.shape[-1]) @ mat_t).reshape(x.shape)
 
 
 class _RigidChain(torch.autograd.Function):
@@ -108,7 +116,7 @@ class _RigidChain(torch.autograd.Function):
 def _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot) -> tuple[torch.Tensor, torch.Tensor]:
     """``_RigidChain``'s adjoint: (gradient of the root positions, of the local rotations) from
     those of the joint positions and global rotations (either may be None)."""
-    subtree, children = _tree_matrices(parents)
+    subtree, children = _tree_matrices(parents, m.dtype, m.device)
     nb, j = m.dim() - 3, m.shape[-1] - 1
     rot = m[:, :3, ..., :j]  # (3, 3, *batch, J)
     if g_pos is None:

@@ -209,21 +209,29 @@ def pose_points_at(
     return pose_points_at_with_pullback(points_local, joint_idx, global_rot, global_pos, index)[0]
 
 
-def pose_points_at_with_pullback(points_local, joint_idx, global_rot, global_pos, index):
-    """``pose_points_at`` and its pullback, for a caller that runs its backward by hand (the
-    guidance step): (points (B, M, 3), pullback(g (B, M, 3)) -> (g_rot, g_pos)), the gradients of
-    global_rot (B, N, J, 3, 3) and global_pos (B, N, J, 3)."""
-    b, n, j = global_rot.shape[:3]
+def point_slots(points_local, joint_idx, index, batch: tuple[int, int, int], like: torch.Tensor):
+    """Where ``pose_points_at`` reads each chosen point: its joint transform's row in the flattened
+    (windows x frames x joints) batch, ``batch`` = (B, N, J), and its joint-local position,
+    ((B * M,), (B * M, 3)). The same for every pose of one choice (a guidance pass's 20 steps)."""
+    b, n, j = batch
     p = points_local.shape[0]
-    dev = global_rot.device
+    dev = like.device
     index = index.to(dev)
     point = index % p
-    # each point's joint transform in the flattened (windows x frames x joints) batch: one
-    # index_select (its backward one index_add) instead of a 2-D advanced index
     slot = ((torch.arange(b, device=dev)[:, None] * n + index // p) * j + joint_idx.to(dev)[point]).reshape(-1)
+    return slot, points_local.to(like).index_select(0, point.reshape(-1))
+
+
+def pose_points_at_with_pullback(points_local, joint_idx, global_rot, global_pos, index, slots=None):
+    """``pose_points_at`` and its pullback, for a caller that runs its backward by hand (the
+    guidance step): (points (B, M, 3), pullback(g (B, M, 3)) -> (g_rot, g_pos)), the gradients of
+    global_rot (B, N, J, 3, 3) and global_pos (B, N, J, 3). ``slots``: ``point_slots``' answer for
+    this ``index``, when the caller keeps it."""
+    b, n, j = global_rot.shape[:3]
+    slot, local = slots if slots is not None else point_slots(points_local, joint_idx, index, (b, n, j), global_rot)
+    # each point's joint transform by one index_select (its backward one index_add), not a 2-D advanced index
     rot = global_rot.reshape(b * n * j, 3, 3).index_select(0, slot)
     pos = global_pos.reshape(b * n * j, 3).index_select(0, slot)
-    local = points_local.to(global_rot).index_select(0, point.reshape(-1))
     # R l as a broadcast product: hundreds of 3 x 3 by 3 products are slower as a batched matmul
     posed = ((rot * local[:, None, :]).sum(-1) + pos).reshape(b, -1, 3)
 

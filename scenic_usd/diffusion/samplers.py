@@ -30,6 +30,8 @@ def randn_rows(shape, generator=None, device=None, dtype=None) -> torch.Tensor:
     if isinstance(generator, (list, tuple)):
         if len(generator) != shape[0]:
             raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}")
+        if len(generator) == 1:
+            return torch.randn(tuple(shape), generator=generator[0], device=device, dtype=dtype)
         return torch.stack([torch.randn(tuple(shape[1:]), generator=g, device=device, dtype=dtype) for g in generator])
     return torch.randn(tuple(shape), generator=generator, device=device, dtype=dtype)
 
@@ -48,10 +50,10 @@ class DDPMSampler:
     def step(self, x0: torch.Tensor, i: int, x_t: torch.Tensor, generator: torch.Generator | None = None):
         t = self.timesteps[i]
         c_x0, c_xt, std = self._coef[t]
-        mean = c_x0 * x0 + c_xt * x_t
+        mean = torch.add(x0 * c_x0, x_t, alpha=c_xt)
         if t == 0:
             return mean
-        return mean + std * randn_rows(x_t.shape, generator, x_t.device, x_t.dtype)
+        return mean.add_(randn_rows(x_t.shape, generator, x_t.device, x_t.dtype), alpha=std)
 
 
 class DDIMSampler:

@@ -58,7 +58,8 @@ import torch
 
 from scenic_usd.body import smpl_neutral
 from scenic_usd.body.kinematics import forward_kinematics, forward_kinematics_with_pullback
-from scenic_usd.body.proxy import BodyProxy, pose_points, pose_points_at, pose_points_at_with_pullback, surface_points
+from scenic_usd.body.proxy import (BodyProxy, point_slots, pose_points, pose_points_at, pose_points_at_with_pullback,
+                                  surface_points)
 from scenic_usd.body.skeleton import FOOT_JOINTS
 from scenic_usd.body.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix, rotation_6d_to_matrix_with_pullback
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guide_x0
@@ -288,6 +289,7 @@ class GuidanceDecoder:
 
     def __init__(self, frame: Frame, normalizer):
         self.frame, self.normalizer = frame, normalizer
+        self._slots = None  # (point_index, body.proxy.point_slots of it)
 
     def __call__(self, x0: torch.Tensor, point_index=None):
         return decode_world(x0, self.frame, self.normalizer, True, point_index)[:3]
@@ -302,7 +304,10 @@ class GuidanceDecoder:
         index = point_index
         if index is None:
             index = torch.arange(n * len(local_pts), device=x0.device).expand(b, -1)
-        pts, pts_pullback = pose_points_at_with_pullback(local_pts, bc["points_joint"], grot, joints, index)
+        if self._slots is None or self._slots[0] is not point_index:  # one choice of points a guidance pass
+            self._slots = (point_index, point_slots(local_pts, bc["points_joint"], index, grot.shape[:3], grot))
+        pts, pts_pullback = pose_points_at_with_pullback(local_pts, bc["points_joint"], grot, joints, index,
+                                                         self._slots[1])
         if point_index is None:
             pts = pts.reshape(b, n, len(local_pts), 3)
         std = self.normalizer.std.to(x0)

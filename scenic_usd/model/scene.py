@@ -60,14 +60,19 @@ def _ego_offsets(n: int, extent: float, dtype, device) -> torch.Tensor:
 
 
 def ego_points(root_xy: torch.Tensor, heading: torch.Tensor, n: int = EGO_N, extent: float = EGO_EXTENT) -> torch.Tensor:
-    """(..., 2) root positions and (...) headings -> (..., n * n, 2) sample positions.
-
-    In complex numbers (x + iy): the grid turned by the heading is one product, e^(i heading)
-    times the offsets, a third of the real-valued ops (the sampler reads this every step)."""
-    off = _ego_offsets_complex(n, float(extent), root_xy.dtype, root_xy.device)
-    turn = torch.polar(torch.ones_like(heading), heading)
+    """(..., 2) root positions and (...) headings -> (..., n * n, 2) sample positions."""
     root = torch.complex(root_xy[..., 0], root_xy[..., 1])
-    return torch.view_as_real(root[..., None] + turn[..., None] * off)
+    return torch.view_as_real(ego_points_complex(root, heading, n, extent))
+
+
+def ego_points_complex(root: torch.Tensor, heading: torch.Tensor, n: int = EGO_N, extent: float = EGO_EXTENT
+                       ) -> torch.Tensor:
+    """``ego_points`` in complex numbers (x + iy), root (...) complex -> (..., n * n): the grid
+    turned by the heading is one product, e^(i heading) times the offsets, a third of the
+    real-valued ops."""
+    off = _ego_offsets_complex(n, float(extent), heading.dtype, heading.device)
+    turn = torch.polar(torch.ones_like(heading), heading)
+    return root[..., None] + turn[..., None] * off
 
 
 @functools.lru_cache(maxsize=8)
@@ -127,12 +132,31 @@ class HeightPatch:
         b = xy.shape[0]
         shape = xy.shape[1:-1]
         pts = xy.reshape(b, -1, 2)
-        if self._grid is None or self._grid[0].dtype != pts.dtype:  # once a patch: sampled every step
+        image, center, inv_half = self._grid_for(pts.dtype)
+        g = (pts - center) * inv_half
+        out = F.grid_sample(image, g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True)
+        return out[:, 0, :, 0].reshape((b,) + shape)
+
+    def _grid_for(self, dtype):
+        """(image (B, 1, H, W), centre (B, 1, 2), 1 / half extent (B, 1, 2)) for grid_sample, made
+        once a patch (it is sampled at every denoising step)."""
+        if self._grid is None or self._grid[0].dtype != dtype:
             _, h, w = self.heights.shape
             half = torch.stack([(w - 1) / 2 * self.cell, (h - 1) / 2 * self.cell], -1)  # (B, 2)
-            self._grid = (self.heights[:, None].to(pts), self.center[:, None, :].to(pts), 1.0 / half[:, None, :].to(pts))
-        image, center, inv_half = self._grid
-        g = (pts - center) * inv_half
+            self._grid = (self.heights[:, None].to(dtype), self.center[:, None, :].to(dtype),
+                          1.0 / half[:, None, :].to(dtype))
+        return self._grid
+
+    def sample_complex(self, z: torch.Tensor) -> torch.Tensor:
+        """``sample`` for world points held as complex numbers x + iy, (B, ...) -> (B, ...): the
+        move to grid units is complex arithmetic (a square raster's scale is one number)."""
+        b, shape = z.shape[0], z.shape[1:]
+        image, center, inv_half = self._grid_for(z.real.dtype)
+        zc = torch.complex(center[..., 0], center[..., 1])  # (B, 1)
+        if self.heights.shape[1] == self.heights.shape[2]:
+            g = torch.view_as_real((z.reshape(b, -1) - zc) * inv_half[..., 0])
+        else:
+            g = torch.view_as_real(z.reshape(b, -1) - zc) * inv_half
         out = F.grid_sample(image, g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True)
         return out[:, 0, :, 0].reshape((b,) + shape)
 
@@ -242,7 +266,9 @@ class FramedPatch:
         c0, r0 = col.floor().clamp(max=max(w - 1, 0.0)), row.floor().clamp(max=max(h - 1, 0.0))
         fx, fy = col - c0, row - r0
         index = (c0 + self.width * r0).long()
-        a, bx, by, bxy = self.patch.bilinear_table().to(xy).gather(1, index[..., None].expand(-1, -1, 4)).unbind(-1)
+        table = self.patch.bilinear_table().to(xy)  # (B, H * W, 4): one index_select over the rows' tables
+        rows = (torch.arange(b, device=xy.device) * table.shape[1])[:, None] if b > 1 else 0
+        a, bx, by, bxy = table.reshape(-1, 4).index_select(0, (index + rows).reshape(-1)).reshape(b, -1, 4).unbind(-1)
         height = a + bx * fx + by * fy + bxy * (fx * fy) - self.z0.to(xy)[:, None]
         d_col = (bx + bxy * fy) * in_col  # d height / d pixel coordinates
         d_row = (by + bxy * fx) * in_row
@@ -258,10 +284,14 @@ def scene_features(
 
     root_pos (B, N, 3) and heading (B, N) in ``frame`` (B,); ``patch`` in world coordinates.
     """
-    # the ego grid turned by the heading in the world (canonical heading + the frame's), placed
-    # at the root's world position: one rotation of the grid, not one into canonical and another out
-    world = ego_points(frame.xy_to_world(root_pos[..., :2]), heading + frame.heading[:, None].to(heading))
-    h = patch.sample(world) - frame.origin[:, None, None, 2].to(world)
+    # In complex numbers x + iy (the sampler reads this every denoising step, and products that
+    # broadcast over a trailing axis of 2 are slow): the root in the world is e^(i frame
+    # heading) root + origin, and the ego grid there is turned by the world heading.
+    origin, frame_heading = frame.origin.to(root_pos), frame.heading.to(root_pos)
+    turn = torch.polar(torch.ones_like(frame_heading), frame_heading)
+    world = turn[:, None] * torch.complex(root_pos[..., 0], root_pos[..., 1]) + torch.complex(origin[:, 0], origin[:, 1])[:, None]
+    grid = ego_points_complex(world, heading + frame_heading[:, None])
+    h = patch.sample_complex(grid) - origin[:, None, None, 2]
     h = h.clamp(*HEIGHT_CLIP)
     z = root_pos[..., 2:3].clamp(*HEIGHT_CLIP)
     return torch.cat([h, z], -1)
