@@ -234,6 +234,7 @@ class FramedPatch:
         self.off = (origin[:, :2] - patch.center.to(dev)) / cell + torch.tensor([(w - 1) / 2, (h - 1) / 2], device=dev)
         self.z0 = origin[:, 2]
         self.size, self.width = (w - 1, h - 1), w
+        self._cached = None  # ``_factors``
 
     def __len__(self) -> int:
         return len(self.patch)
@@ -243,37 +244,47 @@ class FramedPatch:
         row = FramedPatch.__new__(FramedPatch)
         row.patch, row.size, row.width = self.patch[b], self.size, self.width
         row.lin, row.off, row.z0 = self.lin[b:b + 1], self.off[b:b + 1], self.z0[b:b + 1]
+        row._cached = None
         return row
 
     def sample(self, xy: torch.Tensor) -> torch.Tensor:
         return self.sample_with_slope(xy)[0]
 
+    def _factors(self, dtype) -> tuple[torch.Tensor, ...]:
+        """The map's entries, offsets and z0 as (B, 1) columns in ``dtype``, made once a frame."""
+        if getattr(self, "_cached", None) is None or self._cached[0].dtype != dtype:
+            lin, off = self.lin.to(dtype), self.off.to(dtype)
+            self._cached = tuple(v[:, None].contiguous() for v in (
+                lin[:, 0, 0], lin[:, 0, 1], lin[:, 1, 0], lin[:, 1, 1], off[:, 0], off[:, 1], self.z0.to(dtype)))
+        return self._cached
+
     def sample_with_slope(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, ..., 2) -> heights (B, ...) and d height / d xy (B, ..., 2): bilinear, the border
         repeated beyond the raster (slope 0 there), as ``HeightPatch.sample``'s grid_sample.
 
-        Written per coordinate, with each row's map as (B, 1) factors: products that broadcast
-        over a trailing axis of 2 ran 20-40x slower a number than these (B, M) ones."""
+        Written per coordinate, with each row's map as (B, 1) factors and fused multiply-adds
+        (the guidance reads this at every step, and there a torch op costs a few microseconds
+        whatever its size; products that broadcast over a trailing axis of 2 ran 20-40x slower
+        a number than these (B, M) ones)."""
         b, shape = xy.shape[0], xy.shape[1:-1]
-        lin, off = self.lin.to(xy), self.off.to(xy)
+        l00, l01, l10, l11, o0, o1, z0 = self._factors(xy.dtype)
         x, y = xy.reshape(b, -1, 2).unbind(-1)
-        col = x * lin[:, 0, 0, None] + y * lin[:, 0, 1, None] + off[:, 0, None]  # pixel coordinates
-        row = x * lin[:, 1, 0, None] + y * lin[:, 1, 1, None] + off[:, 1, None]
+        col = torch.addcmul(torch.addcmul(o0, x, l00), y, l01)  # pixel coordinates
+        row = torch.addcmul(torch.addcmul(o1, x, l10), y, l11)
         w, h = float(self.size[0]), float(self.size[1])
-        in_col = ((col >= 0) & (col <= w)).to(xy)
-        in_row = ((row >= 0) & (row <= h)).to(xy)
-        col, row = col.clamp(0.0, w), row.clamp(0.0, h)
-        c0, r0 = col.floor().clamp(max=max(w - 1, 0.0)), row.floor().clamp(max=max(h - 1, 0.0))
-        fx, fy = col - c0, row - r0
-        index = (c0 + self.width * r0).long()
+        col_in, row_in = col.clamp(0.0, w), row.clamp(0.0, h)
+        inside_col, inside_row = (col_in == col).to(xy), (row_in == row).to(xy)  # else the border's slope: 0
+        c0, r0 = col_in.floor().clamp_(max=max(w - 1, 0.0)), row_in.floor().clamp_(max=max(h - 1, 0.0))
+        fx, fy = col_in - c0, row_in - r0
+        index = torch.addcmul(c0, r0, torch.tensor(float(self.width), dtype=xy.dtype)).long()
         table = self.patch.bilinear_table().to(xy)  # (B, H * W, 4): one index_select over the rows' tables
-        rows = (torch.arange(b, device=xy.device) * table.shape[1])[:, None] if b > 1 else 0
-        a, bx, by, bxy = table.reshape(-1, 4).index_select(0, (index + rows).reshape(-1)).reshape(b, -1, 4).unbind(-1)
-        height = a + bx * fx + by * fy + bxy * (fx * fy) - self.z0.to(xy)[:, None]
-        d_col = (bx + bxy * fy) * in_col  # d height / d pixel coordinates
-        d_row = (by + bxy * fx) * in_row
-        slope = torch.stack([d_col * lin[:, 0, 0, None] + d_row * lin[:, 1, 0, None],
-                             d_col * lin[:, 0, 1, None] + d_row * lin[:, 1, 1, None]], -1)  # chain rule through lin
+        if b > 1:
+            index = index + (torch.arange(b, device=xy.device) * table.shape[1])[:, None]
+        a, bx, by, bxy = table.reshape(-1, 4).index_select(0, index.reshape(-1)).reshape(b, -1, 4).unbind(-1)
+        height = torch.addcmul(torch.addcmul(torch.addcmul(a, bx, fx), by, fy), bxy, fx * fy) - z0
+        d_col = torch.addcmul(bx, bxy, fy) * inside_col  # d height / d pixel coordinates
+        d_row = torch.addcmul(by, bxy, fx) * inside_row
+        slope = torch.stack([torch.addcmul(d_col * l00, d_row, l10), torch.addcmul(d_col * l01, d_row, l11)], -1)
         return height.reshape((b,) + shape), slope.reshape((b,) + shape + (2,))
 
 
