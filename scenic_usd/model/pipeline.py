@@ -81,7 +81,7 @@ from scenic_usd.model.features import (
     wrap_angle,
 )
 from scenic_usd.model.runtime import text_guided
-from scenic_usd.model.scene import STEP_UP, FramedPatch, HeightPatch, root_path, scene_features, straight_path
+from scenic_usd.model.scene import STEP_UP, FramedPatch, HeightPatch, SceneReader, root_path, straight_path
 from scenic_usd.model.seed import arms_down_seed, place_seed
 from scenic_usd.model.text import BLEND_FRAMES, TextBlendState, TextConditioner, blend_text_sequence
 from scenic_usd.scene.surface import ground_height
@@ -510,25 +510,28 @@ class ScenicPipeline:
         b = len(seg.seed_x)
         call = text_guided(self.model_fn, self.cfg_scale(cfg), seg.seed_x, seg.text, goal=seg.goal_vec)
         seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
+        future = [seg.path[0][:, k:], seg.path[1][:, k:]]  # each step's x0 replaces it
         # a frame's scene tokens depend on its own root only: the seed's are read once
-        seed_scene = scene_features(*seed_path, seg.frame, seg.patch) if self.cfg.scene_embedding else None
+        reader = SceneReader(seg.frame, seg.patch, seg.seed_x.dtype) if self.cfg.scene_embedding else None
+        seed_scene = reader(*seed_path) if reader is not None else None
+        steps = {}  # t -> the (B,) step and its alpha bar, made once a step of the schedule
 
         def model_fn(x_t, t, i):
-            tt = torch.full((b,), t, device=dev, dtype=torch.long)
-            ab = self.schedule.alphas_cumprod[tt]
-            scene = None
-            if seed_scene is not None:
-                future = scene_features(seg.path[0][:, k:], seg.path[1][:, k:], seg.frame, seg.patch)
-                scene = torch.cat([seed_scene, future], 1)
+            if t not in steps:
+                tt = torch.full((b,), t, device=dev, dtype=torch.long)
+                steps[t] = (tt, self.schedule.alphas_cumprod[tt])
+            tt, ab = steps[t]
+            scene = None if reader is None else torch.cat([seed_scene, reader(*future)], 1)
             x0 = call(x_t, tt, scene=scene, alpha_bar=ab)
-            rp, hd = root_path(x0, self.normalizer)
-            seg.path = [torch.cat([seed_path[0], rp[:, k:]], 1), torch.cat([seed_path[1], hd[:, k:]], 1)]
+            rp, hd = root_path(x0[:, k:], self.normalizer)
+            future[:] = [rp, hd]
             if on_step is not None:
                 on_step(i)
             return x0
 
         x0 = sample(model_fn, sampler, (b, self.cfg.n_frames, self.cfg.feature_dim), generator,
                     final_fn=lambda x: self.guide(seg, x, cfg.guidance))
+        seg.path = [torch.cat([seed_path[0], future[0]], 1), torch.cat([seed_path[1], future[1]], 1)]
         return torch.cat([seg.seed_x, x0[:, k:]], 1)
 
     def guide(self, seg: Segment, x0: torch.Tensor, gcfg: GuidanceConfig) -> torch.Tensor:

@@ -147,19 +147,6 @@ class HeightPatch:
                           1.0 / half[:, None, :].to(dtype))
         return self._grid
 
-    def sample_complex(self, z: torch.Tensor) -> torch.Tensor:
-        """``sample`` for world points held as complex numbers x + iy, (B, ...) -> (B, ...): the
-        move to grid units is complex arithmetic (a square raster's scale is one number)."""
-        b, shape = z.shape[0], z.shape[1:]
-        image, center, inv_half = self._grid_for(z.real.dtype)
-        zc = torch.complex(center[..., 0], center[..., 1])  # (B, 1)
-        if self.heights.shape[1] == self.heights.shape[2]:
-            g = torch.view_as_real((z.reshape(b, -1) - zc) * inv_half[..., 0])
-        else:
-            g = torch.view_as_real(z.reshape(b, -1) - zc) * inv_half
-        out = F.grid_sample(image, g[:, :, None, :], mode="bilinear", padding_mode="border", align_corners=True)
-        return out[:, 0, :, 0].reshape((b,) + shape)
-
     def sample_with_slope(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, ..., 2) world xy -> heights (B, ...) as ``sample`` gives them, and their gradient
         (B, ..., 2) in closed form (zero beyond the border, where lookups repeat it): the
@@ -295,17 +282,42 @@ def scene_features(
 
     root_pos (B, N, 3) and heading (B, N) in ``frame`` (B,); ``patch`` in world coordinates.
     """
-    # In complex numbers x + iy (the sampler reads this every denoising step, and products that
-    # broadcast over a trailing axis of 2 are slow): the root in the world is e^(i frame
-    # heading) root + origin, and the ego grid there is turned by the world heading.
-    origin, frame_heading = frame.origin.to(root_pos), frame.heading.to(root_pos)
-    turn = torch.polar(torch.ones_like(frame_heading), frame_heading)
-    world = turn[:, None] * torch.complex(root_pos[..., 0], root_pos[..., 1]) + torch.complex(origin[:, 0], origin[:, 1])[:, None]
-    grid = ego_points_complex(world, heading + frame_heading[:, None])
-    h = patch.sample_complex(grid) - origin[:, None, None, 2]
-    h = h.clamp(*HEIGHT_CLIP)
-    z = root_pos[..., 2:3].clamp(*HEIGHT_CLIP)
-    return torch.cat([h, z], -1)
+    return SceneReader(frame, patch, root_pos.dtype)(root_pos, heading)
+
+
+class SceneReader:
+    """``scene_features`` of one frame and patch, with what does not change along a path made
+    once: the sampler reads the scene tokens of its predicted root path at every denoising step.
+
+    In complex numbers x + iy, the ego sample k of a root r (canonical) with heading h is, in the
+    world, o + e^(i f) (r + e^(i h) off_k) for the frame's origin o and heading f; in the patch's
+    grid units (world - centre) / half extent. So a step is (a r + c) + e^(i h) off'_k with a, c
+    and off' fixed: a few (B, N, E) ops (and products that broadcast over a trailing axis of 2,
+    slow, are avoided)."""
+
+    def __init__(self, frame: Frame, patch: HeightPatch, dtype=torch.float32):
+        self.image, center, inv_half = patch._grid_for(dtype)
+        origin, turn_angle = frame.origin.to(dtype), frame.heading.to(dtype)
+        turn = torch.polar(torch.ones_like(turn_angle), turn_angle)  # (B,)
+        shift = torch.complex(origin[:, 0], origin[:, 1]) - torch.complex(center[:, 0, 0], center[:, 0, 1])
+        # a square raster's scale is one number, folded in here; else applied per axis after
+        self.axis_scale = None if patch.heights.shape[1] == patch.heights.shape[2] else inv_half[:, :, None, :]
+        scale = inv_half[:, 0, 0] if self.axis_scale is None else torch.ones_like(inv_half[:, 0, 0])
+        off = _ego_offsets_complex(EGO_N, float(EGO_EXTENT), dtype, origin.device)
+        self.a, self.c = (turn * scale)[:, None], (shift * scale)[:, None]
+        self.off = (turn * scale)[:, None, None] * off  # (B, 1, E)
+        self.z0 = origin[:, 2, None, None]
+
+    def __call__(self, root_pos: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        b, n = heading.shape
+        root = torch.complex(root_pos[..., 0], root_pos[..., 1])
+        grid = (self.a * root + self.c)[..., None] + torch.polar(torch.ones_like(heading), heading)[..., None] * self.off
+        g = torch.view_as_real(grid).reshape(b, -1, 1, 2)
+        if self.axis_scale is not None:
+            g = g * self.axis_scale
+        h = F.grid_sample(self.image, g, mode="bilinear", padding_mode="border", align_corners=True)
+        h = (h.reshape(b, n, -1) - self.z0).clamp(*HEIGHT_CLIP)
+        return torch.cat([h, root_pos[..., 2:3].clamp(*HEIGHT_CLIP)], -1)
 
 
 def root_path(x: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
