@@ -17,7 +17,7 @@ from scenic_usd.body.skeleton import SMPL22, Skeleton
 
 
 @functools.lru_cache(maxsize=8)
-def _jumps(parents: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
+def _jumps(parents: tuple[int, ...], device=None) -> tuple[torch.Tensor, ...]:
     """Pointer jumping over the tree: step s composes each joint's transform with the one 2^s
     ancestors up (index J: an identity that the root and joints near it point to once they
     are done). ceil(log2(depth + 1)) steps: 3 for SMPL22, whose deepest joint is 7 below the root."""
@@ -25,7 +25,7 @@ def _jumps(parents: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
     anc = [j] + list(parents[1:]) + [j]
     steps = []
     while any(a != j for a in anc[:j]):
-        steps.append(torch.tensor(anc))
+        steps.append(torch.tensor(anc, device=device))
         anc = [anc[a] for a in anc]
     return tuple(steps)
 
@@ -62,17 +62,38 @@ def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...]) -> torch.
     batch = tuple(np.broadcast_shapes(tuple(root_pos.shape[:-1]), tuple(local_rot.shape[:-3]),
                                       tuple(offsets.shape[:-2])))
     j, nb = local_rot.shape[-3], len(batch)
-    m = local_rot.new_zeros((3, 4) + batch + (j + 1,))
+    if offsets.dim() == 2:  # one body shape: the offsets and the identity column come from a cached template
+        m = _template(offsets, batch, local_rot.dtype, local_rot.device).clone()
+    else:
+        m = local_rot.new_zeros((3, 4) + batch + (j + 1,))
+        m[:, 3, ..., 1:j] = offsets[..., 1:, :].to(local_rot).expand(batch + (j - 1, 3)).movedim(-1, 0)
+        m[:, :3, ..., j] = torch.eye(3, dtype=m.dtype, device=m.device).reshape((3, 3) + (1,) * nb)
     m[:, :3, ..., :j] = local_rot.expand(batch + (j, 3, 3)).permute(nb + 1, nb + 2, *range(nb), nb)
     m[:, 3, ..., 0] = root_pos.expand(batch + (3,)).movedim(-1, 0)
-    m[:, 3, ..., 1:j] = offsets[..., 1:, :].to(local_rot).expand(batch + (j - 1, 3)).movedim(-1, 0)
-    m[:, :3, ..., j] = torch.eye(3, dtype=m.dtype, device=m.device).reshape((3, 3) + (1,) * nb)
-    for anc in _jumps(parents):
-        up = m.index_select(-1, anc.to(m.device))
-        r = (up[:, :3, None] * m[None]).sum(1)  # (R_a, t_a) o (R, t) = (R_a R, R_a t + t_a)
+    for anc in _jumps(parents, m.device):
+        up = m.index_select(-1, anc)
+        r = (up[:, :3, None] * m).sum(1)  # (R_a, t_a) o (R, t) = (R_a R, R_a t + t_a)
         r[:, 3] += up[:, 3]
         m = r
     return m
+
+
+_TEMPLATES: dict = {}  # (offsets' bytes, batch, dtype, device) -> _chain_soa's starting layout
+
+
+def _template(offsets: torch.Tensor, batch: tuple, dtype, device) -> torch.Tensor:
+    """(3, 4, *batch, J + 1) zeros with each joint's rest offset as its translation (the root's
+    is set per pose) and joint J the identity; a few per process (the guidance's window shape)."""
+    key = (offsets.detach().cpu().numpy().tobytes(), batch, dtype, str(device))
+    if key not in _TEMPLATES:
+        if len(_TEMPLATES) > 32:
+            _TEMPLATES.clear()
+        j = offsets.shape[0]
+        m = torch.zeros((3, 4) + batch + (j + 1,), dtype=dtype, device=device)
+        m[:, 3, ..., 1:j] = offsets[1:].to(m).T.reshape((3,) + (1,) * len(batch) + (j - 1,))
+        m[:, :3, ..., j] = torch.eye(3, dtype=dtype, device=device).reshape((3, 3) + (1,) * len(batch))
+        _TEMPLATES[key] = m
+    return _TEMPLATES[key]
 
 
 def _unpack(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -223,9 +223,10 @@ def physics_terms(joints, points, contact, foot_heights, height_fn, max_depth: f
     dz = feet[..., 2] - h[:, :nf].reshape(w.shape) - foot_heights.to(feet)
     wdz = w * dz
     denom = w.flatten(1).sum(1).clamp(min=1.0)
-    c = ((wv[..., None] * step.pow(2)).flatten(1).sum(1) + (wdz * dz).flatten(1).sum(1)) / denom
+    wstep = wv[..., None] * step
+    c = ((wstep * step).flatten(1).sum(1) + (wdz * dz).flatten(1).sum(1)) / denom
     # d/d feet: -2 D1^T (wv step) for the velocities (D1: the frame difference), 2 w dz (-slope, 1)
-    g_feet = -2 * torch.diff(F.pad(wv[..., None] * step, (0, 0, 0, 0, 1, 1)), dim=1)
+    g_feet = -2 * torch.diff(F.pad(wstep, (0, 0, 0, 0, 1, 1)), dim=1)
     g_feet = g_feet + 2 * torch.cat([-wdz[..., None] * slope[:, :nf].reshape(w.shape + (2,)), wdz[..., None]], -1)
     g_contact = torch.zeros_like(joints)
     g_contact[:, first:].index_add_(2, feet_index, g_feet / denom[:, None, None, None])
