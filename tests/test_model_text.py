@@ -82,6 +82,20 @@ def test_blend_ramps_linearly_over_ten_frames():
     assert torch.allclose(torch.cat([a, b], 1), out)
 
 
+def test_blend_closed_form_windows_match_the_frame_loop():
+    """Windows without a text change take the closed-form ramp; carried across windows, with
+    changes in some and not others, the result is the frame-by-frame loop's over the whole."""
+    g = torch.Generator().manual_seed(0)
+    ids = torch.tensor([[0] * 37 + [1] * 50 + [2] * 3 + [0] * 30, [4] * 65 + [5] * 55])
+    emb = torch.randn(2, 6, 3, generator=g)[torch.arange(2)[:, None], ids]
+    whole, _ = blend_text_sequence(emb, ids, 10)
+    parts, state = [], None
+    for lo in range(0, 120, 30):
+        part, state = blend_text_sequence(emb[:, lo:lo + 30], ids[:, lo:lo + 30], 10, state)
+        parts.append(part)
+    torch.testing.assert_close(torch.cat(parts, 1), whole)
+
+
 @pytest.mark.slow
 def test_real_encoder_loads_once_and_embeds():
     cache = TextEmbeddingCache()

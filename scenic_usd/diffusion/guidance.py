@@ -376,15 +376,34 @@ def guide_x0(
     fixed = x0[:, :n_fixed].detach()
     free = x0[:, n_fixed:].detach().clone()
     opt = Adam(free, lr=cfg.lr)
+    # the proximal step on smoothness after each Adam step (module doc)
+    project = _projector(fixed, free.shape[1], cfg.project_lambda, smooth_dims) if smooth_dims else None
     for _ in range(cfg.steps):
         # decode only from two frames before the free ones (the smoothness term's reach): the
         # seed frames before them add nothing but cost
         grad = _step_gradient(torch.cat([fixed, free], 1), lo, n_fixed, decode_fn, height_fn, foot_heights,
                               contact[:, lo:], cfg, active, goal_fn, extra_fn)
         opt.step(grad)
-        if smooth_dims and cfg.project_lambda > 0:  # the proximal step on smoothness (module doc)
-            free.copy_(temporal_smooth(torch.cat([fixed, free], 1), n_fixed, cfg.project_lambda, smooth_dims)[:, n_fixed:])
+        if project is not None:
+            project(free)
     return smooth(torch.cat([fixed, free], 1))
+
+
+def _projector(fixed: torch.Tensor, n_free: int, lam: float, dims: int):
+    """``temporal_smooth`` of (fixed, free) written back into free, in place, for the free frames
+    of one guidance pass: the fixed frames' share of the smoother is the same at every step, so
+    it is made once (a step's projection is then a product and a subtraction)."""
+    n_fixed = fixed.shape[1]
+    n = n_fixed + n_free
+    if lam <= 0 or n_free < 1 or n < 3:
+        return None
+    inv, q_fixed = (m.to(fixed.device) for m in _smoother(n, n_fixed, float(lam), fixed.dtype))
+    pull = q_fixed @ fixed[..., :dims]  # (B, n_free, dims)
+
+    def project(free: torch.Tensor) -> None:
+        free[..., :dims] = inv @ (free[..., :dims] - pull)
+
+    return project
 
 
 def _step_gradient(x, lo, n_fixed, decode_fn, height_fn, foot_heights, contact, cfg, active, goal_fn, extra_fn):

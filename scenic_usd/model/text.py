@@ -231,6 +231,13 @@ def blend_text_sequence(
         last = ids[:, 0]
     else:
         value, start, target, k, last = state.value, state.start, state.target, state.k, state.last_id
+    if bool((ids == last[:, None]).all()):
+        # no text changes in the window (a segment of one prompt, the rollout's usual case): the
+        # ramp in closed form, k + 1 ... k + n, instead of a dozen ops a frame
+        steps = k[:, None] + torch.arange(1, n + 1, dtype=k.dtype, device=k.device)  # (B, N)
+        a = (steps / max(blend_frames, 1)).clamp(max=1.0)[..., None]
+        seq = start[:, None] + (target - start)[:, None] * a
+        return seq, TextBlendState(seq[:, -1], start, target, steps[:, -1], last)
     for i in range(n):
         change = (ids[:, i] != last)[:, None]
         start = torch.where(change, value, start)
