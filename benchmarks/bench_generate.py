@@ -1,9 +1,9 @@
 """Generation speed of the SCENIC rollout on this machine's CPU.
 
 Rows: generated frames per second with DDPM over all the schedule's steps and with DDIM (20
-steps), both with the final-step physics guidance; the DDPM rate as a ratio of the bound the
-denoiser alone allows (its forwards per 30 new frames, timed in the same run; issue 14 asks
->= 0.7); eight samples generated as one batch (``ScenicPipeline.rollouts``, what ``--samples 8``
+steps), both with the final-step physics guidance; each rate as a ratio of the bound the
+denoiser alone allows (its forwards per 30 new frames, timed in the same run; issues 14 and 22
+ask >= 0.7 and 0.8 for DDPM, 22 >= 0.6 for DDIM); eight samples generated as one batch (``ScenicPipeline.rollouts``, what ``--samples 8``
 and the eval's repeats do) against the one-sample rate; the shares of the final-step guidance and of the contact clean-up in the DDPM run;
 one denoiser forward (batch 1); and the peak resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
 folder); without either, an untrained default-size denoiser (speed does not depend on the
@@ -103,10 +103,11 @@ def run() -> list[dict]:
         dt = time.perf_counter() - t
         rows.append({"name": f"generated frames/s, {name} + guidance", "value": r.num_frames / dt, "unit": "frames/s",
                      "note": f"{segs} segments x 30 frames, {threads} threads, {note}"})
+        bound = r.num_frames / timers.seconds["denoiser"]
+        rows.append({"name": f"{name.split()[0]} rate / denoiser-only bound", "value": r.num_frames / dt / bound,
+                     "unit": "ratio",
+                     "note": f"bound {bound:.1f} frames/s ({timers.calls} forwards in {timers.seconds['denoiser']:.2f} s)"})
         if kw["sampler"] == "ddpm":
-            bound = r.num_frames / timers.seconds["denoiser"]
-            rows.append({"name": "DDPM rate / denoiser-only bound", "value": r.num_frames / dt / bound, "unit": "ratio",
-                         "note": f"bound {bound:.1f} frames/s ({timers.calls} forwards in {timers.seconds['denoiser']:.2f} s)"})
             for part in ("guidance", "cleanup"):
                 rows.append({"name": f"share of generation time: {part}", "value": timers.seconds[part] / dt,
                              "unit": "fraction", "note": f"{timers.seconds[part] * 1e3 / segs:.0f} ms per segment"})
