@@ -96,12 +96,6 @@ class GuidanceConfig:
     # nothing from more (60 test windows, lambda 3 / 20 / 60: FID 17.2 / 15.2 / 16.2, text
     # accuracy 0.52 / 0.48 / 0.52) and its jerk falls below the ground truth's (88 -> 44 m/s^3).
     interaction_smooth_lambda: float = 400.0
-    # The sit / lie segments keep the earlier 20 x 0.05 with a projection of 0.09: with 12 x 0.085
-    # and 0.3 the sit acceptance test's third seed (tests/test_generate_sit.py) left a 3.5 cm
-    # contact gap with the seat (its bar is 3).
-    interaction_steps: int = 20
-    interaction_lr: float = 0.05
-    interaction_project_lambda: float = 0.09
     project_lambda: float = 0.3  # the same smoothing, lighter, after every Adam step (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
