@@ -52,18 +52,19 @@ def _tree_matrices_f64(parents: tuple[int, ...]) -> tuple[torch.Tensor, torch.Te
     return subtree, children
 
 
-def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...]) -> torch.Tensor:
+def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...], skeleton: Skeleton | None = None) -> torch.Tensor:
     """The forward pass (``forward_kinematics``' doc) by pointer jumping on 3 x 4 transforms laid
     out entry-major: returns ``m[i, k, ..., joint]`` (3, 4, *batch, J + 1), the global transforms
     with the joints last (joint J: the identity that finished joints point to). A product of two
     transforms is then a broadcast multiply and a sum over whole rows of joints: 3-5x faster on a
-    CPU than a batched matmul of hundreds of 3 x 3 matrices (each a separate small GEMM)."""
+    CPU than a batched matmul of hundreds of 3 x 3 matrices (each a separate small GEMM).
+    ``skeleton``: ``offsets`` are its rest offsets, so the layout starts from its cached template."""
     # numpy's shape arithmetic: torch.broadcast_shapes imports torch._refs (a second, once a process)
     batch = tuple(np.broadcast_shapes(tuple(root_pos.shape[:-1]), tuple(local_rot.shape[:-3]),
                                       tuple(offsets.shape[:-2])))
     j, nb = local_rot.shape[-3], len(batch)
-    if offsets.dim() == 2:  # one body shape: the offsets and the identity column come from a cached template
-        m = _template(offsets, batch, local_rot.dtype, local_rot.device).clone()
+    if skeleton is not None:  # the rest offsets and the identity column come from a cached template
+        m = _template(skeleton, batch, local_rot.dtype, local_rot.device).clone()
     else:
         m = local_rot.new_zeros((3, 4) + batch + (j + 1,))
         m[:, 3, ..., 1:j] = offsets[..., 1:, :].to(local_rot).expand(batch + (j - 1, 3)).movedim(-1, 0)
@@ -78,22 +79,22 @@ def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...]) -> torch.
     return m
 
 
-_TEMPLATES: dict = {}  # (offsets' bytes, batch, dtype, device) -> _chain_soa's starting layout
+@functools.lru_cache(maxsize=16)
+def _rest_offsets(skeleton: Skeleton, dtype, device) -> torch.Tensor:
+    """``skeleton.offsets`` as a tensor, made once per dtype and device."""
+    return torch.tensor(skeleton.offsets, dtype=dtype, device=device)
 
 
-def _template(offsets: torch.Tensor, batch: tuple, dtype, device) -> torch.Tensor:
+@functools.lru_cache(maxsize=32)
+def _template(skeleton: Skeleton, batch: tuple, dtype, device) -> torch.Tensor:
     """(3, 4, *batch, J + 1) zeros with each joint's rest offset as its translation (the root's
     is set per pose) and joint J the identity; a few per process (the guidance's window shape)."""
-    key = (offsets.detach().cpu().numpy().tobytes(), batch, dtype, str(device))
-    if key not in _TEMPLATES:
-        if len(_TEMPLATES) > 32:
-            _TEMPLATES.clear()
-        j = offsets.shape[0]
-        m = torch.zeros((3, 4) + batch + (j + 1,), dtype=dtype, device=device)
-        m[:, 3, ..., 1:j] = offsets[1:].to(m).T.reshape((3,) + (1,) * len(batch) + (j - 1,))
-        m[:, :3, ..., j] = torch.eye(3, dtype=dtype, device=device).reshape((3, 3) + (1,) * len(batch))
-        _TEMPLATES[key] = m
-    return _TEMPLATES[key]
+    offsets = _rest_offsets(skeleton, dtype, device)
+    j = offsets.shape[0]
+    m = torch.zeros((3, 4) + batch + (j + 1,), dtype=dtype, device=device)
+    m[:, 3, ..., 1:j] = offsets[1:].T.reshape((3,) + (1,) * len(batch) + (j - 1,))
+    m[:, :3, ..., j] = torch.eye(3, dtype=dtype, device=device).reshape((3, 3) + (1,) * len(batch))
+    return m
 
 
 def _unpack(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,8 +122,8 @@ class _RigidChain(torch.autograd.Function):
     rotation's is R_parent^T times that. R^T = R^-1 is where orthonormal ``local_rot`` is assumed."""
 
     @staticmethod
-    def forward(ctx, root_pos, local_rot, offsets, parents):
-        m = _chain_soa(root_pos, local_rot, offsets, parents)
+    def forward(ctx, root_pos, local_rot, offsets, parents, skeleton):
+        m = _chain_soa(root_pos, local_rot, offsets, parents, skeleton)
         ctx.save_for_backward(offsets, m)
         ctx.set_materialize_grads(False)  # an unused output's gradient arrives as None, not zeros
         ctx.parents, ctx.shapes = parents, (root_pos.shape, local_rot.shape)
@@ -131,7 +132,7 @@ class _RigidChain(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_pos, g_rot):
         offsets, m = ctx.saved_tensors
-        return (*_chain_pullback(m, offsets, ctx.parents, ctx.shapes, g_pos, g_rot), None, None)
+        return (*_chain_pullback(m, offsets, ctx.parents, ctx.shapes, g_pos, g_rot), None, None, None)
 
 
 def _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot) -> tuple[torch.Tensor, torch.Tensor]:
@@ -161,9 +162,9 @@ def forward_kinematics_with_pullback(root_pos: torch.Tensor, local_rot: torch.Te
     backward by hand (the guidance step): returns (global_pos, global_rot, pullback) with
     ``pullback(g_pos, g_rot=None) -> (g_root_pos, g_local_rot)`` (``_RigidChain``'s adjoint;
     ``local_rot`` rotations)."""
-    offsets = torch.tensor(skeleton.offsets, dtype=local_rot.dtype, device=local_rot.device)
+    offsets = _rest_offsets(skeleton, local_rot.dtype, local_rot.device)
     parents = tuple(skeleton.parents)
-    m = _chain_soa(root_pos, local_rot, offsets, parents)
+    m = _chain_soa(root_pos, local_rot, offsets, parents, skeleton)
     shapes = (root_pos.shape, local_rot.shape)
     return (*_unpack(m), lambda g_pos, g_rot=None: _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot))
 
@@ -189,12 +190,13 @@ def forward_kinematics(
     ``local_rot`` are rotations (orthonormal), as every rotation representation's matrices are;
     offsets that need a gradient take autograd's way through the products instead.
     """
+    rest = skeleton if offsets is None else None  # the skeleton's own offsets: its cached layout
     if offsets is None:
-        offsets = torch.tensor(skeleton.offsets, dtype=local_rot.dtype, device=local_rot.device)
+        offsets = _rest_offsets(skeleton, local_rot.dtype, local_rot.device)
     parents = tuple(skeleton.parents)
     if offsets.requires_grad or not (root_pos.requires_grad or local_rot.requires_grad) or not torch.is_grad_enabled():
-        return _unpack(_chain_soa(root_pos, local_rot, offsets, parents))
-    return _RigidChain.apply(root_pos, local_rot, offsets, parents)
+        return _unpack(_chain_soa(root_pos, local_rot, offsets, parents, rest))
+    return _RigidChain.apply(root_pos, local_rot, offsets, parents, rest)
 
 
 @numpy_in_out

@@ -323,12 +323,8 @@ def temporal_smooth(x: torch.Tensor, n_fixed: int, lam: float, dims: int | None 
     n = x.shape[1]
     if lam <= 0 or n - n_fixed < 1 or n < 3:
         return x
-    dims = x.shape[2] if dims is None else dims
-    inv, q_fixed = _smoother(n, n_fixed, float(lam), x.dtype)
-    y = x[..., :dims]
-    free = inv.to(x.device) @ (y[:, n_fixed:] - q_fixed.to(x.device) @ y[:, :n_fixed])
     out = x.clone()
-    out[:, n_fixed:, :dims] = free
+    _projector(x[:, :n_fixed], n - n_fixed, lam, x.shape[2] if dims is None else dims)(out[:, n_fixed:])
     return out
 
 
@@ -390,9 +386,9 @@ def guide_x0(
 
 
 def _projector(fixed: torch.Tensor, n_free: int, lam: float, dims: int):
-    """``temporal_smooth`` of (fixed, free) written back into free, in place, for the free frames
-    of one guidance pass: the fixed frames' share of the smoother is the same at every step, so
-    it is made once (a step's projection is then a product and a subtraction)."""
+    """The smoother of ``temporal_smooth`` for free frames after ``fixed`` (B, n_fixed, D):
+    ``project(free)`` writes it into free's channels ``:dims`` in place. The fixed frames' share is
+    made once, so the guidance's projection after each Adam step is a product and a subtraction."""
     n_fixed = fixed.shape[1]
     n = n_fixed + n_free
     if lam <= 0 or n_free < 1 or n < 3:

@@ -92,6 +92,7 @@ class HeightPatch:
 
     _grid = None  # (image, centre, 1 / half extent) for grid_sample, made on the first ``sample``
     _table = None  # ``bilinear_table``
+    _world = None  # the FramedPatch of ``sample_with_slope``
 
     def __init__(self, heights: torch.Tensor, cell, center=None):
         heights = torch.as_tensor(heights)
@@ -152,7 +153,9 @@ class HeightPatch:
         (B, ..., 2) in closed form (zero beyond the border, where lookups repeat it): the
         final-step guidance's surface terms need both at every step, and a backward through
         ``grid_sample`` cost more than this whole lookup. ``FramedPatch`` reads it in a frame."""
-        return FramedPatch(self).sample_with_slope(xy)
+        if self._world is None:
+            self._world = FramedPatch(self)
+        return self._world.sample_with_slope(xy)
 
     def bilinear_table(self) -> torch.Tensor:
         """(B, H * W, 4) per pixel (row y, column x): the bilinear coefficients (a, bx, by, bxy) of
@@ -239,7 +242,7 @@ class FramedPatch:
 
     def _factors(self, dtype) -> tuple[torch.Tensor, ...]:
         """The map's entries, offsets and z0 as (B, 1) columns in ``dtype``, made once a frame."""
-        if getattr(self, "_cached", None) is None or self._cached[0].dtype != dtype:
+        if self._cached is None or self._cached[0].dtype != dtype:
             lin, off = self.lin.to(dtype), self.off.to(dtype)
             self._cached = tuple(v[:, None].contiguous() for v in (
                 lin[:, 0, 0], lin[:, 0, 1], lin[:, 1, 0], lin[:, 1, 1], off[:, 0], off[:, 1], self.z0.to(dtype)))
