@@ -157,6 +157,7 @@ def test_sit_and_lie_segments_are_smoothed_with_their_own_lambda(monkeypatch):
     cfg = G.GuidanceConfig()
     InteractionModel.guide(me, seg, torch.zeros(1, 40, 139), cfg)
     assert seen[0].smooth_lambda == cfg.interaction_smooth_lambda == 400.0
+    assert (seen[0].steps, seen[0].lr, seen[0].project_lambda) == (20, 0.05, 0.09)  # its own steps too
     assert cfg.smooth_lambda == 3.0  # the caller's config is not changed
 
 

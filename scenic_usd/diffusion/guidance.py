@@ -1,7 +1,7 @@
 """Test-time guidance of the final x0 (SCENIC section 3.4): physics and smoothness.
 
-After the last denoising step, x0 is refined by gradient steps (Adam, ``steps`` = 20 of
-``lr`` = 0.05 in normalised-feature units) on the *future* frames only, minimising
+After the last denoising step, x0 is refined by gradient steps (Adam, ``steps`` = 12 of
+``lr`` = 0.085 in normalised-feature units) on the *future* frames only, minimising
 
     loss = physics_weight (3) * (contact + penetration) + smooth_weight (50) * smoothness
 
@@ -28,13 +28,14 @@ with positions in metres and one frame as the time unit:
   arrival frame on it, and the smoothness term spreads the correction over the frames before.
 
 After every Adam step a light Whittaker smoothing of the pose channels (``project_lambda`` =
-0.09, the smoother below) projects the iterate back towards smooth motion: a proximal step on
+0.3, the smoother below) projects the iterate back towards smooth motion: a proximal step on
 the smoothness term, which plain gradient steps on it reach only slowly (the joint jerk needed
-40 steps to come down to 116 m/s^3; 20 steps alone left 144). With it, 20 steps do the work
-of 40 at half the cost (24 test windows + the flat, stairs and rough samples, against 40 steps:
+40 steps to come down to 116 m/s^3; 20 steps alone left 144). With it (at 0.09 then), 20 steps
+did the work of 40 at half the cost (24 test windows + the flat, stairs and rough samples, against 40 steps:
 jerk 116 -> 106, ground truth 105; contact distance 1.38 -> 1.30 cm; penetration 5.21 -> 5.57
 cm, ground truth 5.24; skate 0.69 -> 0.77 cm, motion matching 1.04), and guidance went from a
-quarter of generation's time to an eighth.
+quarter of generation's time to an eighth; 12 larger steps with a stronger projection now do
+the work of those 20 (``GuidanceConfig``).
 
 Around the Adam steps, a Whittaker-Henderson smoother (``temporal_smooth``: the minimiser of
 ||x - x0||^2 + lambda ||second differences of x||^2 over the future frames, solved exactly) runs
@@ -77,12 +78,15 @@ from scenic_usd.body.skeleton import FOOT_JOINTS
 class GuidanceConfig:
     physics_weight: float = 3.0
     smooth_weight: float = 50.0
-    # 20 x 0.05 with a smoothing projection after each step (module doc) rather than 40 x 0.04
-    # without: the same effect at half the cost. Before the projection, 40 x 0.04 had replaced
-    # 20 x 0.01: on a 5 x 15 cm stair the median contact-foot gap fell from 4.8-7.1 cm to
-    # 2.6-3.5 cm; larger rates (0.08) overshoot and make the motion jerky.
-    steps: int = 20
-    lr: float = 0.05
+    # 12 x 0.085 with a smoothing projection of 0.3 after each step (module doc): the effect of
+    # 20 x 0.05 with 0.09 at 0.6 of the cost. A/B on 40 test windows x 3 and the flat and stairs
+    # samples (2026-12-18): FID 17.1 / 16.5, contact 0.98 / 1.00 cm, skate 0.536 / 0.537 cm, jerk
+    # 89 / 89, penetration 4.37 / 4.44 cm; stairs contact 1.82 / 2.21 cm. With the projection left
+    # at 0.09, 12 steps had left the jerk at 104 and 8 at 166: the larger steps need the stronger
+    # projection. (Before the projection, 40 x 0.04 had replaced 20 x 0.01: on a 5 x 15 cm stair
+    # the median contact-foot gap fell from 4.8-7.1 cm to 2.6-3.5 cm.)
+    steps: int = 12
+    lr: float = 0.085
     smooth_lambda: float = 3.0  # Whittaker smoothing of the pose channels before and after (0: off)
     # The same for the sit / lie segments of the interaction model, whose raw x0 jitters most
     # where the truth is still (a seated hold): on 20 interaction test windows, lambda 3 / 20 /
@@ -92,7 +96,13 @@ class GuidanceConfig:
     # nothing from more (60 test windows, lambda 3 / 20 / 60: FID 17.2 / 15.2 / 16.2, text
     # accuracy 0.52 / 0.48 / 0.52) and its jerk falls below the ground truth's (88 -> 44 m/s^3).
     interaction_smooth_lambda: float = 400.0
-    project_lambda: float = 0.09  # the same smoothing, lighter, after every Adam step (0: off)
+    # The sit / lie segments keep the earlier 20 x 0.05 with a projection of 0.09: with 12 x 0.085
+    # and 0.3 the sit acceptance test's third seed (tests/test_generate_sit.py) left a 3.5 cm
+    # contact gap with the seat (its bar is 3).
+    interaction_steps: int = 20
+    interaction_lr: float = 0.05
+    interaction_project_lambda: float = 0.09
+    project_lambda: float = 0.3  # the same smoothing, lighter, after every Adam step (0: off)
     contact_threshold: float = 0.5
     max_depth: float = 0.5
     # the penetration term poses only the points this close above the surface (0: all of them)

@@ -328,7 +328,8 @@ class InteractionModel:
 
         if not gcfg.enabled:
             return x0
-        gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda)  # this model's own (GuidanceConfig)
+        gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda, steps=gcfg.interaction_steps,  # this model's own
+                       lr=gcfg.interaction_lr, project_lambda=gcfg.interaction_project_lambda)  # (GuidanceConfig)
         k = self.cfg.n_seed
         # the rows of a batch may be at different objects (samples at different goals): each its own
         groups = {}
