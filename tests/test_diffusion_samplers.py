@@ -42,3 +42,28 @@ def test_final_fn_is_applied():
     s = NoiseSchedule()
     out = sample(_shrink_model, DDIMSampler(s, 5), (1, 2, 3), torch.Generator().manual_seed(0), final_fn=lambda x: x * 0)
     assert torch.equal(out, torch.zeros(1, 2, 3))
+
+
+def _ddim_reference(sampler: DDIMSampler, x0, i, x_t, noise=None):
+    """The DDIM update as Song et al. (2021) write it: eps from x_t and x0, then x_prev."""
+    s = sampler.schedule
+    ab = s.alphas_cumprod[sampler.timesteps[i]].double()
+    last = i + 1 == len(sampler.timesteps)
+    ab_prev = torch.tensor(1.0, dtype=torch.float64) if last else s.alphas_cumprod[sampler.timesteps[i + 1]].double()
+    eps = (x_t - ab.sqrt() * x0) / (1 - ab).sqrt()
+    sigma = sampler.eta * ((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev)).clamp(min=0).sqrt()
+    x = ab_prev.sqrt() * x0 + (1 - ab_prev - sigma**2).clamp(min=0).sqrt() * eps
+    return x if noise is None or last else x + sigma * noise
+
+
+def test_the_ddim_step_is_the_papers_update():
+    s = NoiseSchedule()
+    g = torch.Generator().manual_seed(0)
+    for eta in (0.0, 0.5, 1.0):
+        sampler = DDIMSampler(s, 20, eta=eta)
+        for i in range(len(sampler.timesteps)):
+            x0, x_t = torch.randn(2, 40, 139, generator=g), torch.randn(2, 40, 139, generator=g)
+            got = sampler.step(x0, i, x_t, torch.Generator().manual_seed(i))
+            noise = torch.randn(2, 40, 139, generator=torch.Generator().manual_seed(i))
+            want = _ddim_reference(sampler, x0.double(), i, x_t.double(), noise.double())
+            assert torch.allclose(got.double(), want, atol=2e-6), (eta, i, float((got - want).abs().max()))

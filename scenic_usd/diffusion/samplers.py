@@ -63,17 +63,22 @@ class DDIMSampler:
         n = max(1, min(int(num_steps), T))
         self.timesteps = [int(v) for v in np.round(T - np.arange(n) * T / n).astype(np.int64) - 1]
         self.eta = float(eta)
+        # x_prev = sqrt(ab_prev) x0 + sqrt(1 - ab_prev - sigma^2) eps (+ sigma z), with eps = (x_t -
+        # sqrt(ab) x0) / sqrt(1 - ab): per step two coefficients and sigma, as Python numbers made
+        # in float64 from the schedule's values (the test holds them to the formula as written)
+        ab = schedule.alphas_cumprod.detach().cpu().double()
+        self._coef = []
+        for i, t in enumerate(self.timesteps):
+            a, a_prev = ab[t], (ab[self.timesteps[i + 1]] if i + 1 < n else ab.new_tensor(1.0))
+            sigma = self.eta * ((1 - a_prev) / (1 - a) * (1 - a / a_prev)).clamp(min=0).sqrt()
+            k = (1 - a_prev - sigma**2).clamp(min=0).sqrt() / (1 - a).sqrt()
+            self._coef.append((float(a_prev.sqrt() - k * a.sqrt()), float(k), float(sigma)))
 
     def step(self, x0: torch.Tensor, i: int, x_t: torch.Tensor, generator: torch.Generator | None = None):
-        s = self.schedule
-        t = self.timesteps[i]
-        ab = s.alphas_cumprod[t].to(x_t)
-        ab_prev = s.alphas_cumprod[self.timesteps[i + 1]].to(x_t) if i + 1 < len(self.timesteps) else x_t.new_tensor(1.0)
-        eps = (x_t - ab.sqrt() * x0) / (1 - ab).sqrt()
-        sigma = self.eta * ((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev)).clamp(min=0).sqrt()
-        x = ab_prev.sqrt() * x0 + (1 - ab_prev - sigma**2).clamp(min=0).sqrt() * eps
+        c_x0, c_xt, sigma = self._coef[i]
+        x = torch.add(x0 * c_x0, x_t, alpha=c_xt)
         if self.eta > 0 and i + 1 < len(self.timesteps):
-            x = x + sigma * randn_rows(x_t.shape, generator, x_t.device, x_t.dtype)
+            x.add_(randn_rows(x_t.shape, generator, x_t.device, x_t.dtype), alpha=sigma)
         return x
 
 

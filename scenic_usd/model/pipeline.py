@@ -260,15 +260,23 @@ def warp_to_goal(pos: torch.Tensor, rot6d: torch.Tensor, goal_xy: torch.Tensor, 
     return torch.cat([xy, pos[:, 2:]], -1), torch.cat([root[:, None], rot6d[:, 1:]], 1)
 
 
+def decode_pose(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False):
+    """Normalised features (B, N, D) -> root positions (B, N, 3), local rotation matrices (B, N, 22,
+    3, 3) and contacts (B, N, 4): in the world, or in ``frame`` when ``local``. The pose alone,
+    without the joints and points ``decode_world`` poses from it (what a segment's accepted frames
+    keep)."""
+    rot6d, pos, con = unpack_features(normalizer.denormalize(x0))
+    if not local:
+        pos, rot6d = from_canonical(pos, rot6d, frame)
+    return pos, rotation_6d_to_matrix(rot6d), con
+
+
 def decode_world(x0: torch.Tensor, frame: Frame, normalizer, local: bool = False, point_index=None):
     """Normalised features (B, N, D) -> joints (B, N, 22, 3), proxy points (B, N, P, 3), contacts,
     root positions and local rotation matrices: in the world, or in ``frame`` when ``local``.
     ``point_index`` (B, M): only those points of each window's flattened (N x P) grid, (B, M, 3)
     (``body.proxy.pose_points_at``; the guidance's active set)."""
-    rot6d, pos, con = unpack_features(normalizer.denormalize(x0))
-    if not local:
-        pos, rot6d = from_canonical(pos, rot6d, frame)
-    mats = rotation_6d_to_matrix(rot6d)
+    pos, mats, con = decode_pose(x0, frame, normalizer, local)
     joints, grot = forward_kinematics(pos, mats)
     bc = body_constants()
     local_pts, owner = bc["points_local"].to(x0), bc["points_joint"].to(x0.device)
@@ -594,7 +602,7 @@ class ScenicPipeline:
         """Append the segment's new frames (up to its arrival frame, if it arrived); True when
         the active goal was reached."""
         k = self.cfg.n_seed
-        _, _, con, pos_w, mats = self._decode_world(x0, seg.frame)
+        pos_w, mats, con = decode_pose(x0, seg.frame, self.normalizer)
         # contacts stay probabilities until the clean-up labels them (hysteresis needs them)
         new_pos, new_rot, new_con = pos_w[0, k:], matrix_to_rotation_6d(mats[0, k:]), con[0, k:].clamp(0.0, 1.0)
         g = seg.goal
