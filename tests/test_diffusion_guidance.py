@@ -209,6 +209,23 @@ def test_the_penetration_term_on_the_points_near_the_surface_is_the_whole_term()
         torch.testing.assert_close(after[1][key], after[0][key], rtol=0.05, atol=1e-7)
 
 
+def test_one_windows_active_set_is_its_row_of_a_batchs():
+    """A window alone (indices as they are) and in a padded batch (sorted, masked) looks at the same points."""
+    from scenic_usd.diffusion.guidance import ActivePoints
+
+    torch.manual_seed(0)
+    points = torch.rand(2, N_FRAMES, 50, 3) * torch.tensor([1.0, 1.0, 0.4])
+    heights = torch.zeros(1, 32, 32)
+    heights[:, :, 16:] = 0.06
+    patch = HeightPatch(heights, 0.05).expand(2)
+    both = ActivePoints.near_surface(points, patch.sample, N_SEED, 0.1, 0.5)
+    for b in range(2):
+        one = ActivePoints.near_surface(points[b:b + 1], patch[b].sample, N_SEED, 0.1, 0.5)
+        n = int(both.mask[b].sum())
+        assert one.index.shape == (1, n) and bool((one.mask == 1).all()) and one.count == both.count
+        assert torch.equal(one.index[0], both.index[b, :n])
+
+
 def test_closed_form_terms_match_their_definitions_and_autograd():
     """``_PhysicsTerms`` (values and gradients written out) against autograd through the loss
     definitions, on a batch of two windows over a stepped surface, with all points and with the

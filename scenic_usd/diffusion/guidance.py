@@ -183,6 +183,9 @@ class ActivePoints:
         near[:, :first] = False
         counts = near.flatten(1).sum(1)
         m = max(int(counts.max()), 1)
+        if b == 1 and int(counts[0]) > 0:  # one window: its indices as they are, nothing to pad (a sort costs 10x)
+            index = near.flatten(1)[0].nonzero()[:, 0][None]
+            return cls(index, torch.ones(index.shape, dtype=points.dtype, device=points.device), (n - first) * p)
         # each row's active indices first (a stable sort puts True before False), padded by the rest
         order = torch.sort((~near).flatten(1).to(torch.uint8), dim=1, stable=True).indices[:, :m]
         mask = (torch.arange(m, device=points.device)[None] < counts[:, None]).to(points.dtype)

@@ -113,7 +113,9 @@ class HeightPatch:
         return HeightPatch(self.heights.to(device), self.cell.to(device), self.center.to(device))
 
     def __getitem__(self, b: int) -> "HeightPatch":
-        """Row ``b`` as a batch of one."""
+        """Row ``b`` as a batch of one (a batch of one is its own row: its cached table kept)."""
+        if len(self) == 1 and b in (0, -1):
+            return self
         return HeightPatch(self.heights[b:b + 1], self.cell[b:b + 1], self.center[b:b + 1])
 
     @classmethod
@@ -230,7 +232,9 @@ class FramedPatch:
         return len(self.patch)
 
     def __getitem__(self, b: int) -> "FramedPatch":
-        """Row ``b`` as a batch of one."""
+        """Row ``b`` as a batch of one (a batch of one is its own row: its cached table and factors kept)."""
+        if len(self) == 1 and b in (0, -1):
+            return self
         row = FramedPatch.__new__(FramedPatch)
         row.patch, row.size, row.width = self.patch[b], self.size, self.width
         row.lin, row.off, row.z0 = self.lin[b:b + 1], self.off[b:b + 1], self.z0[b:b + 1]
