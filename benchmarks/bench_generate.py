@@ -30,6 +30,8 @@ import time
 import numpy as np
 import torch
 
+REPEATS = 3  # rollouts per sampler; the ratios' median is reported
+
 
 def _pipeline():
     from scenic_usd.model import ModelBundle, ScenicPipeline, load_model
@@ -97,20 +99,31 @@ def run() -> list[dict]:
     timers = _Timers(pipe)
     nsteps = pipe.denoising_steps("ddpm")
     for name, kw, segs in ((f"DDPM {nsteps} steps", {"sampler": "ddpm"}, 3), ("DDIM 20 steps", {"sampler": "ddim", "steps": 20}, 8)):
-        timers.reset()
-        t = time.perf_counter()
-        r = pipe(goals, max_segments=segs, include_seed=False, **kw)
-        dt = time.perf_counter() - t
-        rows.append({"name": f"generated frames/s, {name} + guidance", "value": r.num_frames / dt, "unit": "frames/s",
-                     "note": f"{segs} segments x 30 frames, {threads} threads, {note}"})
-        bound = r.num_frames / timers.seconds["denoiser"]
-        rows.append({"name": f"{name.split()[0]} rate / denoiser-only bound", "value": r.num_frames / dt / bound,
-                     "unit": "ratio",
-                     "note": f"bound {bound:.1f} frames/s ({timers.calls} forwards in {timers.seconds['denoiser']:.2f} s)"})
+        # REPEATS rollouts, each rate and ratio measured within its own rollout, the median reported:
+        # the machine's speed drifts between and within runs (the denoiser's forward took 3.3-5.5 ms)
+        runs = []
+        for _ in range(REPEATS):
+            timers.reset()
+            t = time.perf_counter()
+            r = pipe(goals, max_segments=segs, include_seed=False, **kw)
+            dt = time.perf_counter() - t
+            runs.append({"rate": r.num_frames / dt, "bound": r.num_frames / timers.seconds["denoiser"],
+                         "calls": timers.calls, "seconds": dict(timers.seconds), "dt": dt})
+        for run_ in runs:
+            run_["ratio"] = run_["rate"] / run_["bound"]
+        med = sorted(runs, key=lambda run_: run_["ratio"])[len(runs) // 2]
+        span = lambda key, fmt: "-".join(fmt.format(f(run_[key] for run_ in runs)) for f in (min, max))  # noqa: E731
+        rows.append({"name": f"generated frames/s, {name} + guidance", "value": med["rate"], "unit": "frames/s",
+                     "note": f"{segs} segments x 30 frames, {threads} threads, {note}; median of {REPEATS} "
+                             f"({span('rate', '{:.1f}')})"})
+        rows.append({"name": f"{name.split()[0]} rate / denoiser-only bound", "value": med["ratio"], "unit": "ratio",
+                     "note": f"median of {REPEATS} rollouts, each against its own bound ({span('ratio', '{:.3f}')}); "
+                             f"bound {med['bound']:.1f} frames/s ({med['calls']} forwards in "
+                             f"{med['seconds']['denoiser']:.2f} s)"})
         if kw["sampler"] == "ddpm":
             for part in ("guidance", "cleanup"):
-                rows.append({"name": f"share of generation time: {part}", "value": timers.seconds[part] / dt,
-                             "unit": "fraction", "note": f"{timers.seconds[part] * 1e3 / segs:.0f} ms per segment"})
+                rows.append({"name": f"share of generation time: {part}", "value": med["seconds"][part] / med["dt"],
+                             "unit": "fraction", "note": f"{med['seconds'][part] * 1e3 / segs:.0f} ms per segment"})
     timers.remove()
     # --samples N: the samples as one batch (issue 22) against one after another, same run
     single = rows[0]["value"]

@@ -112,6 +112,21 @@ def test_normalizer_fit_and_round_trip():
     assert torch.equal(m.mean, n.mean) and torch.equal(m.std, n.std)
 
 
+def test_a_few_denormalised_columns_and_the_root_path_are_those_of_the_whole_features():
+    from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, heading_from_6d
+    from scenic_usd.model.scene import root_path
+
+    x = torch.randn(3, 40, FEATURE_DIM)
+    n = Normalizer(torch.randn(FEATURE_DIM), torch.rand(FEATURE_DIM) + 0.5)
+    full = n.denormalize(x)
+    for cols in ((132, 133, 134, 0, 3), (7,), (138, 0)):
+        torch.testing.assert_close(n.denormalize_columns(x, cols), full[..., list(cols)])
+        torch.testing.assert_close(n.to("cpu").denormalize_columns(x.double(), cols), full.double()[..., list(cols)])
+    pos, heading = root_path(x, n)
+    torch.testing.assert_close(pos, full[..., ROOT_POS_SLICE])
+    torch.testing.assert_close(heading, heading_from_6d(full[..., ROOT_ROT_SLICE]))
+
+
 def test_numeric_core_imports_no_usd_cli_or_viewer():
     banned = {"pxr", "click", "pyvista"}
     for folder in ("model", "diffusion", "train"):

@@ -216,6 +216,7 @@ class Normalizer:
         self.std = torch.as_tensor(np.asarray(std), dtype=torch.float32).clamp(min=min_std)
         if self.mean.shape != (FEATURE_DIM,) or self.std.shape != (FEATURE_DIM,):
             raise ValueError(f"normaliser needs ({FEATURE_DIM},) mean and std, got {tuple(self.mean.shape)}")
+        self._columns = {}  # ``denormalize_columns``' gathers and scales, per columns, dtype and device
 
     @classmethod
     def identity(cls) -> "Normalizer":
@@ -242,7 +243,7 @@ class Normalizer:
 
     def to(self, device) -> "Normalizer":
         out = Normalizer.__new__(Normalizer)
-        out.mean, out.std = self.mean.to(device), self.std.to(device)
+        out.mean, out.std, out._columns = self.mean.to(device), self.std.to(device), {}
         return out
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
@@ -254,6 +255,17 @@ class Normalizer:
         if channels is None:
             return x * self.std.to(x) + self.mean.to(x)
         return x[..., channels] * self.std[channels].to(x) + self.mean[channels].to(x)
+
+    def denormalize_columns(self, x: torch.Tensor, columns: tuple[int, ...]) -> torch.Tensor:
+        """``denormalize(x)[..., columns]`` (the same width as ``columns``) as one gather and one
+        multiply-add, the columns' scales made once: the sampler reads the root path (5 of the 139
+        channels) at every one of its steps."""
+        key = (columns, x.dtype, x.device)
+        if key not in self._columns:
+            index = torch.tensor(columns, device=x.device)
+            self._columns[key] = (index, self.std[index].to(x), self.mean[index].to(x))
+        index, std, mean = self._columns[key]
+        return torch.addcmul(mean, x.index_select(-1, index), std)
 
     def to_arrays(self) -> dict[str, torch.Tensor]:
         return {"mean": self.mean.clone(), "std": self.std.clone()}

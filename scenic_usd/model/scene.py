@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, Frame, heading_from_6d
+from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, Frame
 
 EGO_N = 12
 EGO_EXTENT = 1.2
@@ -327,10 +327,14 @@ class SceneReader:
         return torch.cat([h, root_pos[..., 2:3].clamp(*HEIGHT_CLIP)], -1)
 
 
+_ROOT_COLUMNS = tuple(range(ROOT_POS_SLICE.start, ROOT_POS_SLICE.stop)) + (ROOT_ROT_SLICE.start, ROOT_ROT_SLICE.start + 3)
+
+
 def root_path(x: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
-    """Root position (B, N, 3) and heading (B, N) in the canonical frame from normalised features."""
-    return (normalizer.denormalize(x, ROOT_POS_SLICE),
-            heading_from_6d(normalizer.denormalize(x, ROOT_ROT_SLICE)))
+    """Root position (B, N, 3) and heading (B, N) in the canonical frame from normalised features
+    (the heading from the root 6D's first column, as ``heading_from_6d``: atan2(R[1, 0], R[0, 0]))."""
+    root = normalizer.denormalize_columns(x, _ROOT_COLUMNS)
+    return root[..., :3], torch.atan2(root[..., 4], root[..., 3])
 
 
 def perturb_path(
