@@ -5,7 +5,7 @@ import torch
 
 from scenic_usd.diffusion.guidance import GuidanceConfig, goal_loss, guidance_losses, guide_x0
 from scenic_usd.model.features import Frame, N_FRAMES, N_JOINTS, N_SEED, Normalizer, heading_from_6d
-from scenic_usd.model.pipeline import ScenicPipeline, body_constants
+from scenic_usd.model.pipeline import ScenicPipeline, body_constants, decode_world
 from scenic_usd.model.scene import HeightPatch
 from scenic_usd.model.seed import arms_down_seed
 
@@ -18,7 +18,8 @@ class _Decoder:
     def __init__(self):
         self.normalizer = Normalizer.identity()
 
-    decode = ScenicPipeline._decode_world
+    def decode(self, x0, frame, point_index=None):
+        return decode_world(x0, frame, self.normalizer, point_index=point_index)
 
 
 def _sunk_standing_motion(depth=0.08):

@@ -66,9 +66,7 @@ def _chain_soa(root_pos, local_rot, offsets, parents: tuple[int, ...], skeleton:
     if skeleton is not None:  # the rest offsets and the identity column come from a cached template
         m = _template(skeleton, batch, local_rot.dtype, local_rot.device).clone()
     else:
-        m = local_rot.new_zeros((3, 4) + batch + (j + 1,))
-        m[:, 3, ..., 1:j] = offsets[..., 1:, :].to(local_rot).expand(batch + (j - 1, 3)).movedim(-1, 0)
-        m[:, :3, ..., j] = torch.eye(3, dtype=m.dtype, device=m.device).reshape((3, 3) + (1,) * nb)
+        m = _layout(offsets.to(local_rot), batch)
     m[:, :3, ..., :j] = local_rot.expand(batch + (j, 3, 3)).permute(nb + 1, nb + 2, *range(nb), nb)
     m[:, 3, ..., 0] = root_pos.expand(batch + (3,)).movedim(-1, 0)
     for anc in _jumps(parents, m.device):
@@ -85,16 +83,21 @@ def _rest_offsets(skeleton: Skeleton, dtype, device) -> torch.Tensor:
     return torch.tensor(skeleton.offsets, dtype=dtype, device=device)
 
 
+def _layout(offsets: torch.Tensor, batch: tuple) -> torch.Tensor:
+    """(3, 4, *batch, J + 1) zeros with each joint's offset (..., J, 3) as its translation (the
+    root's is set per pose) and joint J the identity."""
+    j = offsets.shape[-2]
+    m = offsets.new_zeros((3, 4) + batch + (j + 1,))
+    m[:, 3, ..., 1:j] = offsets[..., 1:, :].expand(batch + (j - 1, 3)).movedim(-1, 0)
+    m[:, :3, ..., j] = torch.eye(3, dtype=m.dtype, device=m.device).reshape((3, 3) + (1,) * len(batch))
+    return m
+
+
 @functools.lru_cache(maxsize=32)
 def _template(skeleton: Skeleton, batch: tuple, dtype, device) -> torch.Tensor:
-    """(3, 4, *batch, J + 1) zeros with each joint's rest offset as its translation (the root's
-    is set per pose) and joint J the identity; a few per process (the guidance's window shape)."""
-    offsets = _rest_offsets(skeleton, dtype, device)
-    j = offsets.shape[0]
-    m = torch.zeros((3, 4) + batch + (j + 1,), dtype=dtype, device=device)
-    m[:, 3, ..., 1:j] = offsets[1:].T.reshape((3,) + (1,) * len(batch) + (j - 1,))
-    m[:, :3, ..., j] = torch.eye(3, dtype=dtype, device=device).reshape((3, 3) + (1,) * len(batch))
-    return m
+    """``_layout`` of the skeleton's rest offsets, made once per window shape (a few per process:
+    the guidance's)."""
+    return _layout(_rest_offsets(skeleton, dtype, device), batch)
 
 
 def _unpack(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -135,6 +138,12 @@ class _RigidChain(torch.autograd.Function):
         return (*_chain_pullback(m, offsets, ctx.parents, ctx.shapes, g_pos, g_rot), None, None, None)
 
 
+@functools.lru_cache(maxsize=8)
+def _parent_index(parents: tuple[int, ...], device) -> torch.Tensor:
+    """Each joint's parent in ``_chain_soa``'s layout, the root's being the identity (index J)."""
+    return torch.tensor((len(parents),) + parents[1:], device=device)
+
+
 def _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot) -> tuple[torch.Tensor, torch.Tensor]:
     """``_RigidChain``'s adjoint: (gradient of the root positions, of the local rotations) from
     those of the joint positions and global rotations (either may be None)."""
@@ -150,7 +159,7 @@ def _chain_pullback(m, offsets, parents, shapes, g_pos, g_rot) -> tuple[torch.Te
         e = e + g_rot.permute(nb + 1, nb + 2, *range(nb), nb)
     s = _sum_over(subtree, (e[:, None] * rot[None]).sum(2))  # sum_d E_d R_d^T, (3, 3, *batch, J)
     sr = (s[:, :, None] * rot[None]).sum(1)  # ... R_i
-    parent = m[:, :3].index_select(-1, torch.tensor((j,) + parents[1:], device=m.device))  # root: identity
+    parent = m[:, :3].index_select(-1, _parent_index(parents, m.device))  # root: identity
     local = (parent[:, :, None] * sr[:, None]).sum(0)  # R_parent^T (...)
     root_shape, rot_shape = shapes
     return (pos_adj[..., 0].movedim(0, -1).sum_to_size(root_shape),

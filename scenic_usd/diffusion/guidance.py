@@ -181,15 +181,17 @@ class ActivePoints:
         depth = height_fn(points[..., :2]) - points[..., 2]
         near = (depth > -margin) & (depth <= max_depth + margin)
         near[:, :first] = False
-        counts = near.flatten(1).sum(1)
+        flat = near.flatten(1)
+        counts = flat.sum(1)
         m = max(int(counts.max()), 1)
-        if b == 1 and int(counts[0]) > 0:  # one window: its indices as they are, nothing to pad (a sort costs 10x)
-            index = near.flatten(1)[0].nonzero()[:, 0][None]
-            return cls(index, torch.ones(index.shape, dtype=points.dtype, device=points.device), (n - first) * p)
-        # each row's active indices first (a stable sort puts True before False), padded by the rest
-        order = torch.sort((~near).flatten(1).to(torch.uint8), dim=1, stable=True).indices[:, :m]
+        # each row's active indices first, in order, padded with index 0 (masked out); by nonzero,
+        # not a sort of every flag (10x the cost)
+        rows, cols = flat.nonzero(as_tuple=True)
+        slot = torch.arange(len(rows), device=points.device) - (counts.cumsum(0) - counts)[rows]
+        index = torch.zeros(b, m, dtype=torch.long, device=points.device)
+        index[rows, slot] = cols
         mask = (torch.arange(m, device=points.device)[None] < counts[:, None]).to(points.dtype)
-        return cls(order, mask, (n - first) * p)
+        return cls(index, mask, (n - first) * p)
 
 
 def _height_and_slope(height_fn, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -249,12 +249,9 @@ class Normalizer:
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean.to(x)) / self.std.to(x)
 
-    def denormalize(self, x: torch.Tensor, channels: slice | None = None) -> torch.Tensor:
-        """Features from normalised ones; ``channels``: only those (x[..., channels] in, the same
-        width out), for a reader of a few channels at every denoising step."""
-        if channels is None:
-            return x * self.std.to(x) + self.mean.to(x)
-        return x[..., channels] * self.std[channels].to(x) + self.mean[channels].to(x)
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """Features from normalised ones (a few channels of them: ``denormalize_columns``)."""
+        return x * self.std.to(x) + self.mean.to(x)
 
     def denormalize_columns(self, x: torch.Tensor, columns: tuple[int, ...]) -> torch.Tensor:
         """``denormalize(x)[..., columns]`` (the same width as ``columns``) as one gather and one

@@ -423,9 +423,6 @@ class ScenicPipeline:
         pos, rot = place_seed(seed[0], seed[1], start, heading_deg)
         return pos, rot, torch.ones(k, 4)
 
-    def _decode_world(self, x0: torch.Tensor, frame: Frame, point_index=None):
-        return decode_world(x0, frame, self.normalizer, point_index=point_index)
-
     # ------------------------------------------------------------------ rollout steps
     def start_state(self, goals: list[Goal], surface, start, start_heading_deg: float, seed_motion: dict | None,
                     cfg: RolloutConfig) -> RolloutState:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, Frame
+from scenic_usd.model.features import ROOT_POS_SLICE, ROOT_ROT_SLICE, Frame, heading_from_6d
 
 EGO_N = 12
 EGO_EXTENT = 1.2
@@ -60,19 +60,14 @@ def _ego_offsets(n: int, extent: float, dtype, device) -> torch.Tensor:
 
 
 def ego_points(root_xy: torch.Tensor, heading: torch.Tensor, n: int = EGO_N, extent: float = EGO_EXTENT) -> torch.Tensor:
-    """(..., 2) root positions and (...) headings -> (..., n * n, 2) sample positions."""
-    root = torch.complex(root_xy[..., 0], root_xy[..., 1])
-    return torch.view_as_real(ego_points_complex(root, heading, n, extent))
+    """(..., 2) root positions and (...) headings -> (..., n * n, 2) sample positions.
 
-
-def ego_points_complex(root: torch.Tensor, heading: torch.Tensor, n: int = EGO_N, extent: float = EGO_EXTENT
-                       ) -> torch.Tensor:
-    """``ego_points`` in complex numbers (x + iy), root (...) complex -> (..., n * n): the grid
-    turned by the heading is one product, e^(i heading) times the offsets, a third of the
-    real-valued ops."""
-    off = _ego_offsets_complex(n, float(extent), heading.dtype, heading.device)
+    In complex numbers (x + iy): the grid turned by the heading is one product, e^(i heading)
+    times the offsets, a third of the real-valued ops."""
+    off = _ego_offsets_complex(n, float(extent), root_xy.dtype, root_xy.device)
     turn = torch.polar(torch.ones_like(heading), heading)
-    return root[..., None] + turn[..., None] * off
+    root = torch.complex(root_xy[..., 0], root_xy[..., 1])
+    return torch.view_as_real(root[..., None] + turn[..., None] * off)
 
 
 @functools.lru_cache(maxsize=8)
@@ -327,14 +322,13 @@ class SceneReader:
         return torch.cat([h, root_pos[..., 2:3].clamp(*HEIGHT_CLIP)], -1)
 
 
-_ROOT_COLUMNS = tuple(range(ROOT_POS_SLICE.start, ROOT_POS_SLICE.stop)) + (ROOT_ROT_SLICE.start, ROOT_ROT_SLICE.start + 3)
+_ROOT_COLUMNS = tuple(range(ROOT_POS_SLICE.start, ROOT_POS_SLICE.stop)) + tuple(range(ROOT_ROT_SLICE.start, ROOT_ROT_SLICE.stop))
 
 
 def root_path(x: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
-    """Root position (B, N, 3) and heading (B, N) in the canonical frame from normalised features
-    (the heading from the root 6D's first column, as ``heading_from_6d``: atan2(R[1, 0], R[0, 0]))."""
+    """Root position (B, N, 3) and heading (B, N) in the canonical frame from normalised features."""
     root = normalizer.denormalize_columns(x, _ROOT_COLUMNS)
-    return root[..., :3], torch.atan2(root[..., 4], root[..., 3])
+    return root[..., :3], heading_from_6d(root[..., 3:])
 
 
 def perturb_path(
