@@ -3,8 +3,11 @@
 Rows: generated frames per second with DDPM over all the schedule's steps and with DDIM (20
 steps), both with the final-step physics guidance; each rate as a ratio of the bound the
 denoiser alone allows (its forwards per 30 new frames, timed in the same run; issues 14 and 22
-ask >= 0.7 and 0.8 for DDPM, 22 >= 0.6 for DDIM); eight samples generated as one batch (``ScenicPipeline.rollouts``, what ``--samples 8``
-and the eval's repeats do) against the one-sample rate; the shares of the final-step guidance and of the contact clean-up in the DDPM run;
+ask >= 0.7 and 0.8 for DDPM, 22 >= 0.6 for DDIM); the shares of the final-step guidance and
+of the contact clean-up in the DDPM run; eight samples generated as one batch
+(``ScenicPipeline.rollouts``, what ``--samples 8`` and the eval's repeats do) against the same
+eight one after another, beside the ceiling the denoiser sets on that ratio (a batch-8 forward's
+gain per sample, its FLOP rate against this core's matmul rate);
 one denoiser forward (batch 1); and the peak resident memory. The model is the shipped one (``SCENIC_BENCH_MODEL`` names another model
 folder); without either, an untrained default-size denoiser (speed does not depend on the
 weights). Texts come from a
@@ -22,6 +25,7 @@ training run held the other core).
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import sys
@@ -125,13 +129,7 @@ def run() -> list[dict]:
                 rows.append({"name": f"share of generation time: {part}", "value": med["seconds"][part] / med["dt"],
                              "unit": "fraction", "note": f"{med['seconds'][part] * 1e3 / segs:.0f} ms per segment"})
     timers.remove()
-    # --samples N: the samples as one batch (issue 22) against one after another, same run
-    single = rows[0]["value"]
-    t = time.perf_counter()
-    runs = pipe.rollouts(goals, max_segments=2, include_seed=False, seeds=list(range(8)))
-    batch_rate = sum(r.num_frames for r in runs) / (time.perf_counter() - t)
-    rows.append({"name": "generated frames/s, 8 samples in one batch, DDPM + guidance", "value": batch_rate,
-                 "unit": "frames/s", "note": f"{batch_rate / single:.2f}x the one-sample rate above"})
+    rows += _batched_samples(pipe, goals, ddpm_ratio=rows[1]["value"])
     m = pipe.model
     x = torch.randn(1, 40, 139)
     scene = torch.randn(1, 40, 145) if m.config.scene_embedding else None
@@ -154,6 +152,87 @@ def run() -> list[dict]:
     rss_mb = rss / 1024 if sys.platform != "darwin" else rss / 2**20
     rows.append({"name": "peak RSS of the benchmark process", "value": rss_mb, "unit": "MB", "note": "ru_maxrss"})
     return rows
+
+
+SAMPLES = 8
+
+
+def _batched_samples(pipe, goals, ddpm_ratio: float) -> list[dict]:
+    """``--samples 8`` as one batch against the same 8 samples one after another (DDPM, one
+    segment each), in REPEATS interleaved pairs so the machine's drift cancels; and why the
+    ratio stops where it does: the batch-8 forward's gain per sample over batch 1, and its FLOP
+    rate beside this core's matrix-multiply rate on the same shapes."""
+    seeds = list(range(SAMPLES))
+    ratios = []
+    for _ in range(REPEATS):
+        t = time.perf_counter()
+        frames = sum(pipe(goals, max_segments=1, include_seed=False, seed=s).num_frames for s in seeds)
+        one_by_one = frames / (time.perf_counter() - t)
+        t = time.perf_counter()
+        frames = sum(r.num_frames for r in pipe.rollouts(goals, max_segments=1, include_seed=False, seeds=seeds))
+        ratios.append(frames / (time.perf_counter() - t) / one_by_one)
+    fwd = {b: _forward_ms(pipe, b) for b in (1, SAMPLES)}
+    gain = fwd[1] * SAMPLES / fwd[SAMPLES]
+    gflop = _forward_flops(pipe.model) / 1e9
+    rate = gflop * SAMPLES / (fwd[SAMPLES] / 1e3)
+    peak = _matmul_gflops(SAMPLES * 52, pipe.model.config.width)
+    return [
+        {"name": f"{SAMPLES} samples in one batch / one after another, DDPM", "value": sorted(ratios)[len(ratios) // 2],
+         "unit": "ratio", "note": f"median of {REPEATS} interleaved pairs ({min(ratios):.2f}-{max(ratios):.2f}); "
+                                  f"ceiling with no work outside the denoiser: {gain:.2f} / {ddpm_ratio:.3f} "
+                                  f"(the DDPM ratio above) = {gain / ddpm_ratio:.2f}"},
+        {"name": f"denoiser forward per sample, batch 1 / batch {SAMPLES}", "value": gain, "unit": "ratio",
+         "note": f"{fwd[1]:.2f} vs {fwd[SAMPLES] / SAMPLES:.2f} ms a sample ({pipe.model_fn.kind}, min of 5)"},
+        {"name": f"denoiser FLOP rate at batch {SAMPLES} / this core's matmul rate", "value": rate / peak,
+         "unit": "ratio", "note": f"{rate:.0f} vs {peak:.0f} GFLOP/s ({gflop * 1e3:.0f} MFLOP a forward; "
+                                  f"matmul {SAMPLES * 52} x 256 x 768, torch)"},
+    ]
+
+
+def _forward_ms(pipe, batch: int) -> float:
+    """The pipeline's denoiser call at ``batch``: min of 5 rounds of 10."""
+    from scenic_usd.model.runtime import check_inputs
+
+    kw = check_inputs(pipe.model, batch)
+    best = math.inf
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(10):
+            pipe.model_fn(**kw)
+        best = min(best, (time.perf_counter() - t) / 10 * 1e3)
+    return best
+
+
+def _forward_flops(model) -> float:
+    """Floating-point operations of one batch-1 forward, by torch's FLOP counter (in training
+    mode: the fused encoder path taken in eval mode is not counted; dropout adds none)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from scenic_usd.model.runtime import check_inputs
+
+    was = model.training
+    try:
+        model.train()
+        with FlopCounterMode(display=False) as counter, torch.no_grad():
+            model(**check_inputs(model, 1))
+    finally:
+        model.train(was)
+    return float(counter.get_total_flops())
+
+
+def _matmul_gflops(m: int, width: int) -> float:
+    """This core's float32 matmul rate on the denoiser's widest projection (m tokens x width ->
+    3 width, the attention's q, k, v): the most its layers can run at."""
+    a, b = torch.randn(m, width), torch.randn(width, 3 * width)
+    for _ in range(10):
+        a @ b
+    best = math.inf
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(50):
+            a @ b
+        best = min(best, (time.perf_counter() - t) / 50)
+    return 2 * m * width * 3 * width / best / 1e9
 
 
 if __name__ == "__main__":

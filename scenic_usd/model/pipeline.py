@@ -214,7 +214,8 @@ class Segment:
     text: torch.Tensor  # (1, N, 64) per-frame text vectors
     text_ids: torch.Tensor  # (1, N - k) the new frames' text id
     emb: torch.Tensor  # (1, 64) the goal's text vector
-    path: list[torch.Tensor]  # [root (1, N, 3), heading (1, N)] in ``frame``: where scene tokens are read
+    path: list[torch.Tensor]  # [root (1, N, 3), heading (1, N)] in ``frame``: the seed's, then a first guess
+    # (a straight line to the sub-goal) where the scene tokens are read until the first x0 replaces it
     arrival: int | None = None  # the frame the guidance put on the goal (final approach only)
     parts: list["Segment"] = field(default_factory=list)  # a batch: the segments stacked in it (else empty)
 
@@ -514,29 +515,26 @@ class ScenicPipeline:
         dev, k = self.device, self.cfg.n_seed
         b = len(seg.seed_x)
         call = text_guided(self.model_fn, self.cfg_scale(cfg), seg.seed_x, seg.text, goal=seg.goal_vec)
-        seed_path = [seg.path[0][:, :k], seg.path[1][:, :k]]
-        future = [seg.path[0][:, k:], seg.path[1][:, k:]]  # each step's x0 replaces it
-        # a frame's scene tokens depend on its own root only: the seed's are read once
         reader = SceneReader(seg.frame, seg.patch, seg.seed_x.dtype) if self.cfg.scene_embedding else None
-        seed_scene = reader(*seed_path) if reader is not None else None
+        # the seed's tokens are read once; the future's from the straight path, then from each step's x0
+        scene = None if reader is None else reader(*seg.path)
         steps = {}  # t -> the (B,) step and its alpha bar, made once a step of the schedule
+        last = len(sampler.timesteps) - 1
 
         def model_fn(x_t, t, i):
             if t not in steps:
                 tt = torch.full((b,), t, device=dev, dtype=torch.long)
                 steps[t] = (tt, self.schedule.alphas_cumprod[tt])
             tt, ab = steps[t]
-            scene = None if reader is None else torch.cat([seed_scene, reader(*future)], 1)
             x0 = call(x_t, tt, scene=scene, alpha_bar=ab)
-            rp, hd = root_path(x0[:, k:], self.normalizer)
-            future[:] = [rp, hd]
+            if reader is not None and i < last:  # the last x0's tokens would not be used
+                scene[:, k:] = reader(*root_path(x0[:, k:], self.normalizer))
             if on_step is not None:
                 on_step(i)
             return x0
 
         x0 = sample(model_fn, sampler, (b, self.cfg.n_frames, self.cfg.feature_dim), generator,
                     final_fn=lambda x: self.guide(seg, x, cfg.guidance))
-        seg.path = [torch.cat([seed_path[0], future[0]], 1), torch.cat([seed_path[1], future[1]], 1)]
         return torch.cat([seg.seed_x, x0[:, k:]], 1)
 
     def guide(self, seg: Segment, x0: torch.Tensor, gcfg: GuidanceConfig) -> torch.Tensor:
