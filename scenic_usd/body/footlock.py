@@ -160,14 +160,18 @@ def _drop_short_runs(state: np.ndarray, confidence: np.ndarray, min_run: int) ->
     a flickering column needs a few passes.
     """
     starts, lengths, values = _runs(state)
-    conf = np.add.reduceat(confidence, starts) / lengths if len(starts) else np.zeros(0)
+    if len(lengths) < 2 or lengths.min() >= min_run:  # the common case: nothing to drop
+        return state.copy()
+    conf = np.add.reduceat(confidence, starts) / lengths
+    inf = np.full(1, np.inf)
     while len(lengths) > 1:
         key = lengths + 0.5 * conf  # conf in [0, 1]: never outweighs a frame of length
-        flip = (lengths < min_run) & (key < np.r_[np.inf, key[:-1]]) & (key <= np.r_[key[1:], np.inf])
+        # (np.concatenate, not np.r_: this runs for every segment's guidance, np.r_ costs 5 us)
+        flip = (lengths < min_run) & (key < np.concatenate([inf, key[:-1]])) & (key <= np.concatenate([key[1:], inf]))
         if not flip.any():
             break
         values = values ^ flip
-        first = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
+        first = np.concatenate([[0], np.flatnonzero(values[1:] != values[:-1]) + 1])
         merged = np.add.reduceat(lengths, first)
         conf = np.add.reduceat(conf * lengths, first) / merged
         values, lengths = values[first], merged
@@ -262,10 +266,14 @@ def _split_slides(state: np.ndarray, feet: np.ndarray, max_slide: float, min_run
         ch, ct = _COLUMNS[side]
         mid = 0.5 * (feet[:, ch, :2] + feet[:, ct, :2])
         starts, lengths, values = _runs(state[:, ch] | state[:, ct])
-        for s0, n, v in zip(starts, lengths, values):
+        if not len(starts):
+            continue
+        # each frame's distance from its run's first frame, the largest per run: the common case,
+        # one pin holding the whole run, costs no loop
+        slide = np.linalg.norm(mid - np.repeat(mid[starts], lengths, axis=0), axis=-1)
+        sliding = values & (np.maximum.reduceat(slide, starts) > max_slide)
+        for s0, n in zip(starts[sliding], lengths[sliding]):
             e = s0 + n
-            if not v or np.max(np.linalg.norm(mid[s0:e] - mid[s0], axis=-1)) <= max_slide:
-                continue  # the common case: one pin holds the whole run
             keep = np.zeros(n, bool)
             s = s0
             while e - s >= min_run:
