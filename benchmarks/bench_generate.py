@@ -171,7 +171,7 @@ def _batched_samples(pipe, goals, ddpm_ratio: float) -> list[dict]:
         t = time.perf_counter()
         frames = sum(r.num_frames for r in pipe.rollouts(goals, max_segments=1, include_seed=False, seeds=seeds))
         ratios.append(frames / (time.perf_counter() - t) / one_by_one)
-    fwd = {b: _forward_ms(pipe, b) for b in (1, SAMPLES)}
+    fwd = _forward_ms(pipe, (1, SAMPLES))
     gain = fwd[1] * SAMPLES / fwd[SAMPLES]
     gflop = _forward_flops(pipe.model) / 1e9
     rate = gflop * SAMPLES / (fwd[SAMPLES] / 1e3)
@@ -189,17 +189,19 @@ def _batched_samples(pipe, goals, ddpm_ratio: float) -> list[dict]:
     ]
 
 
-def _forward_ms(pipe, batch: int) -> float:
-    """The pipeline's denoiser call at ``batch``: min of 5 rounds of 10."""
+def _forward_ms(pipe, batches) -> dict:
+    """The pipeline's denoiser call at each batch size: min of 5 rounds of 10, the sizes'
+    rounds interleaved (the machine's speed drifts)."""
     from scenic_usd.model.runtime import check_inputs
 
-    kw = check_inputs(pipe.model, batch)
-    best = math.inf
+    inputs = {b: check_inputs(pipe.model, b) for b in batches}
+    best = {b: math.inf for b in batches}
     for _ in range(5):
-        t = time.perf_counter()
-        for _ in range(10):
-            pipe.model_fn(**kw)
-        best = min(best, (time.perf_counter() - t) / 10 * 1e3)
+        for b, kw in inputs.items():
+            t = time.perf_counter()
+            for _ in range(10):
+                pipe.model_fn(**kw)
+            best[b] = min(best[b], (time.perf_counter() - t) / 10 * 1e3)
     return best
 
 
