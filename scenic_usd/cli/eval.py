@@ -238,7 +238,7 @@ def eval_cmd(data_dir, model, methods, windows, repeats, stages, sampler, steps,
                "stage_files": list(stages)}
         if interaction is not None:
             doc["interaction"] = {
-                "model": str(interaction["model"]), "interaction_windows": [int(i) for i in interaction["picked"]],
+                "model": _shown(interaction["model"]), "interaction_windows": [int(i) for i in interaction["picked"]],
                 "cases": [{"name": c.name, "action": c.action} for c in interaction["cases"]],
                 "stage_files": list(interaction_stages), "results": [_result_json(r) for r in interaction_results]}
         write_text_atomic(json_out, json.dumps(doc, indent=2, default=float) + "\n")
@@ -251,6 +251,16 @@ def _stage_case(path: str):
 
     scene = read_scene(open_stage(path))
     return stage_case(Path(path).stem, scene.goals, scene.start, scene.surface)
+
+
+def _shown(path) -> str:
+    """A path as the tables show it: relative to the working directory when it lies below it (the
+    shipped model's absolute path would tie a committed table to one checkout)."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
 
 
 def _interaction_model(path: str | None) -> Path:
@@ -326,7 +336,7 @@ def _interaction_title(setup: dict, repeats: int, sampler: str, steps, guidance:
         parts.append(f"stages {', '.join(s.name for s in setup['stages'])} (their sit / lie goals)")
     return (f"Interaction: {'; '.join(parts)}; {repeats} repeats, {sampler}"
             f"{'' if sampler == 'ddpm' else f' {steps or 20} steps'}, guidance {'on' if guidance else 'off'}; "
-            f"interaction model {setup['model']}; recogniser test accuracy "
+            f"interaction model {_shown(setup['model'])}; recogniser test accuracy "
             f"{setup['rec_metrics'].get('test_accuracy', float('nan')):.3f}")
 
 
