@@ -80,3 +80,12 @@ def test_a_method_may_set_guidance_fields_for_itself():
     assert [s[0] for s in spec] == ["ground truth", "SCENIC (ours)", "before", "abl"]
     assert spec[2][1:] == ("model", "models/m", {"active_margin": 0.0, "steps": 12, "enabled": False})
     assert spec[1][3] == {} and spec[3][2:] == ("runs/x", {})
+
+
+def test_tables_show_a_model_below_the_working_directory_by_its_relative_path(tmp_path, monkeypatch):
+    from scenic_usd.cli.eval import _shown
+
+    (tmp_path / "models" / "m").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert _shown(tmp_path / "models" / "m") == "models/m"
+    assert _shown("/elsewhere/m") == "/elsewhere/m"
