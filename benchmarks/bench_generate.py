@@ -34,6 +34,8 @@ import time
 import numpy as np
 import torch
 
+from scenic_usd.model.runtime import check_inputs
+
 REPEATS = 3  # rollouts per sampler; the ratios' median is reported
 
 
@@ -130,24 +132,12 @@ def run() -> list[dict]:
                              "unit": "fraction", "note": f"{med['seconds'][part] * 1e3 / segs:.0f} ms per segment"})
     timers.remove()
     rows += _batched_samples(pipe, goals, ddpm_ratio=rows[1]["value"])
-    m = pipe.model
-    x = torch.randn(1, 40, 139)
-    scene = torch.randn(1, 40, 145) if m.config.scene_embedding else None
-    args = (x, torch.tensor([5]), x[:, :10], torch.randn(1, 40, 64), scene)
-    kw = {"alpha_bar": torch.tensor([0.9])}
-    if not m.config.canonicalization:
-        kw["goal"] = torch.zeros(1, 5)
-    ms = {}
-    for label, fn in (("eager", m), (pipe.model_fn.kind, pipe.model_fn)):
-        with torch.inference_mode():
-            for _ in range(5):
-                fn(*args, **kw)
-            t = time.perf_counter()
-            for _ in range(50):
-                fn(*args, **kw)
-            ms[label] = (time.perf_counter() - t) / 50 * 1e3
-    rows.append({"name": f"denoiser forward, batch 1 ({pipe.model_fn.kind})", "value": ms[pipe.model_fn.kind],
-                 "unit": "ms", "note": f"{count_parameters(m) / 1e6:.2f} M parameters; eager {ms['eager']:.2f} ms"})
+    m, kind = pipe.model, pipe.model_fn.kind
+    kw = check_inputs(m, 1)
+    ms = _best_ms({"eager": lambda: m(**kw), kind: lambda: pipe.model_fn(**kw)})
+    rows.append({"name": f"denoiser forward, batch 1 ({kind})", "value": ms[kind],
+                 "unit": "ms", "note": f"{count_parameters(m) / 1e6:.2f} M parameters; eager {ms['eager']:.2f} ms "
+                                       f"(min of 5 interleaved rounds)"})
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rss_mb = rss / 1024 if sys.platform != "darwin" else rss / 2**20
     rows.append({"name": "peak RSS of the benchmark process", "value": rss_mb, "unit": "MB", "note": "ru_maxrss"})
@@ -171,11 +161,13 @@ def _batched_samples(pipe, goals, ddpm_ratio: float) -> list[dict]:
         t = time.perf_counter()
         frames = sum(r.num_frames for r in pipe.rollouts(goals, max_segments=1, include_seed=False, seeds=seeds))
         ratios.append(frames / (time.perf_counter() - t) / one_by_one)
-    fwd = _forward_ms(pipe, (1, SAMPLES))
+    inputs = {b: check_inputs(pipe.model, b) for b in (1, SAMPLES)}
+    fwd = _best_ms({b: (lambda kw=kw: pipe.model_fn(**kw)) for b, kw in inputs.items()})
     gain = fwd[1] * SAMPLES / fwd[SAMPLES]
     gflop = _forward_flops(pipe.model) / 1e9
     rate = gflop * SAMPLES / (fwd[SAMPLES] / 1e3)
-    peak = _matmul_gflops(SAMPLES * 52, pipe.model.config.width)
+    tokens, width = pipe.model.num_special + pipe.model.config.n_frames, pipe.model.config.width
+    peak = _matmul_gflops(SAMPLES * tokens, width)
     return [
         {"name": f"{SAMPLES} samples in one batch / one after another, DDPM", "value": sorted(ratios)[len(ratios) // 2],
          "unit": "ratio", "note": f"median of {REPEATS} interleaved pairs ({min(ratios):.2f}-{max(ratios):.2f}); "
@@ -185,23 +177,23 @@ def _batched_samples(pipe, goals, ddpm_ratio: float) -> list[dict]:
          "note": f"{fwd[1]:.2f} vs {fwd[SAMPLES] / SAMPLES:.2f} ms a sample ({pipe.model_fn.kind}, min of 5)"},
         {"name": f"denoiser FLOP rate at batch {SAMPLES} / this core's matmul rate", "value": rate / peak,
          "unit": "ratio", "note": f"{rate:.0f} vs {peak:.0f} GFLOP/s ({gflop * 1e3:.0f} MFLOP a forward; "
-                                  f"matmul {SAMPLES * 52} x 256 x 768, torch)"},
+                                  f"matmul {SAMPLES * tokens} x {width} x {3 * width}, torch)"},
     ]
 
 
-def _forward_ms(pipe, batches) -> dict:
-    """The pipeline's denoiser call at each batch size: min of 5 rounds of 10, the sizes'
-    rounds interleaved (the machine's speed drifts)."""
-    from scenic_usd.model.runtime import check_inputs
-
-    inputs = {b: check_inputs(pipe.model, b) for b in batches}
-    best = {b: math.inf for b in batches}
-    for _ in range(5):
-        for b, kw in inputs.items():
-            t = time.perf_counter()
-            for _ in range(10):
-                pipe.model_fn(**kw)
-            best[b] = min(best[b], (time.perf_counter() - t) / 10 * 1e3)
+def _best_ms(calls: dict, rounds: int = 5, repeat: int = 10) -> dict:
+    """{label: ms a call}: each callable's best round of ``repeat`` calls, the labels' rounds
+    interleaved (the machine's speed drifts), under inference mode after a warm-up call."""
+    best = {label: math.inf for label in calls}
+    with torch.inference_mode():
+        for fn in calls.values():
+            fn()
+        for _ in range(rounds):
+            for label, fn in calls.items():
+                t = time.perf_counter()
+                for _ in range(repeat):
+                    fn()
+                best[label] = min(best[label], (time.perf_counter() - t) / repeat * 1e3)
     return best
 
 
@@ -209,8 +201,6 @@ def _forward_flops(model) -> float:
     """Floating-point operations of one batch-1 forward, by torch's FLOP counter (in training
     mode: the fused encoder path taken in eval mode is not counted; dropout adds none)."""
     from torch.utils.flop_counter import FlopCounterMode
-
-    from scenic_usd.model.runtime import check_inputs
 
     was = model.training
     try:
@@ -226,15 +216,8 @@ def _matmul_gflops(m: int, width: int) -> float:
     """This core's float32 matmul rate on the denoiser's widest projection (m tokens x width ->
     3 width, the attention's q, k, v): the most its layers can run at."""
     a, b = torch.randn(m, width), torch.randn(width, 3 * width)
-    for _ in range(10):
-        a @ b
-    best = math.inf
-    for _ in range(5):
-        t = time.perf_counter()
-        for _ in range(50):
-            a @ b
-        best = min(best, (time.perf_counter() - t) / 50)
-    return 2 * m * width * 3 * width / best / 1e9
+    ms = _best_ms({"matmul": lambda: a @ b}, repeat=50)["matmul"]
+    return 2 * m * width * 3 * width / (ms / 1e3) / 1e9
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ guidance pass costs about 0.7x what autograd through every term did (98 -> 65-68
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
 from typing import Callable
 
@@ -112,6 +112,12 @@ class GuidanceConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def for_interaction(self) -> "GuidanceConfig":
+        """The settings the interaction model's sit / lie segments run with: its own smoothing,
+        steps, rate and projection (the ``interaction_*`` fields) in place of navigation's."""
+        return replace(self, smooth_lambda=self.interaction_smooth_lambda, steps=self.interaction_steps,
+                       lr=self.interaction_lr, project_lambda=self.interaction_project_lambda)
 
 
 # Every loss is per window, (B,): a batch of samples is guided as if each ran alone (the
@@ -335,11 +341,11 @@ def temporal_smooth(x: torch.Tensor, n_fixed: int, lam: float, dims: int | None 
     ``:dims`` become argmin ||y - x||^2 + lam ||D2 y||^2 with frames ``:n_fixed`` held as they are
     (so the junction with the seed is smooth too). Linear and exact for straight lines; lam = 0
     returns x. Other channels and the fixed frames are copied."""
-    n = x.shape[1]
-    if lam <= 0 or n - n_fixed < 1 or n < 3:
+    project = _projector(x[:, :n_fixed], x.shape[1] - n_fixed, lam, x.shape[2] if dims is None else dims)
+    if project is None:  # nothing to smooth (lam 0, no free frames, under 3 frames)
         return x
     out = x.clone()
-    _projector(x[:, :n_fixed], n - n_fixed, lam, x.shape[2] if dims is None else dims)(out[:, n_fixed:])
+    project(out[:, n_fixed:])
     return out
 
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -328,8 +328,7 @@ class InteractionModel:
 
         if not gcfg.enabled:
             return x0
-        gcfg = replace(gcfg, smooth_lambda=gcfg.interaction_smooth_lambda, steps=gcfg.interaction_steps,  # this model's own
-                       lr=gcfg.interaction_lr, project_lambda=gcfg.interaction_project_lambda)  # (GuidanceConfig)
+        gcfg = gcfg.for_interaction()  # this model's own steps and smoothing
         k = self.cfg.n_seed
         # the rows of a batch may be at different objects (samples at different goals): each its own
         groups = {}
